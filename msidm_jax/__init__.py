@@ -1,0 +1,43 @@
+"""msidm_jax: a differentiable JAX/diffrax simulator of magnetostrictive impact drive mechanisms.
+
+Physics follows Zhao (2018), corrected where printed wrong; docs/model.md maps every equation
+to the code. float64 is not switched on here: entry points (CLI, scripts, tests) do that with
+``jax.config.update("jax_enable_x64", True)``.
+"""
+
+from ._closed_form import eq13_printed as eq13_printed
+from ._closed_form import eq13_printed_step as eq13_printed_step
+from ._closed_form import eq13_rederived as eq13_rederived
+from ._closed_form import kinematic_step as kinematic_step
+from ._drive import current as current
+from ._drive import kink_times as kink_times
+from ._friction import friction_force as friction_force
+from ._friction import normal_force as normal_force
+from ._friction import steady_friction as steady_friction
+from ._friction import stribeck_force as stribeck_force
+from ._magnetics import blocked_force as blocked_force
+from ._magnetics import free_strain as free_strain
+from ._magnetics import langevin as langevin
+from ._magnetics import magnetization as magnetization
+from ._magnetics import relative_permeability as relative_permeability
+from ._magnetics import rod_field as rod_field
+from ._mechanics import vector_field as vector_field
+from ._params import PARAMETER_NAMES as PARAMETER_NAMES
+from ._params import PRESETS as PRESETS
+from ._params import Coil as Coil
+from ._params import Design as Design
+from ._params import Drive as Drive
+from ._params import Friction as Friction
+from ._params import Material as Material
+from ._params import Mechanics as Mechanics
+from ._params import ParameterError as ParameterError
+from ._params import Rod as Rod
+from ._params import get_param as get_param
+from ._params import parameter_table as parameter_table
+from ._params import preset as preset
+from ._params import set_params as set_params
+from ._simulate import STATUS_MESSAGES as STATUS_MESSAGES
+from ._simulate import Simulation as Simulation
+from ._simulate import simulate as simulate
+
+__version__ = "0.1.0"

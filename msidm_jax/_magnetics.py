@@ -1,0 +1,139 @@
+"""Magnetic field, Langevin magnetization and magnetostriction (paper eq. 1-8, 11).
+
+Chain: coil current I -> rod field H (implicit, eq. 4 corrected) -> magnetization M (eq. 7)
+-> free magnetostriction lambda (eq. 6) -> blocked force E A_r lambda (eq. 11 corrected).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+# Below this |x| the Langevin function and its derivative use their Taylor series: the closed
+# forms cancel catastrophically near 0. At x = 0.1 the truncation error of both series is
+# below 1e-16 relative (next terms ~x^11 / x^10 with coefficients < 1e-5).
+_SERIES_X = 0.1
+
+
+@jax.custom_jvp
+def langevin(x):
+    """L(x) = coth(x) - 1/x, odd, L(0) = 0, L'(0) = 1/3 (eq. 7)."""
+    small = jnp.abs(x) < _SERIES_X
+    xs = jnp.where(small, 1.0, x)  # keeps the unused branch finite (and its gradient)
+    x2 = x * x
+    series = x * (1 / 3 + x2 * (-1 / 45 + x2 * (2 / 945 + x2 * (-1 / 4725 + x2 * (2 / 93555)))))
+    return jnp.where(small, series, 1.0 / jnp.tanh(xs) - 1.0 / xs)
+
+
+def dlangevin(x):
+    """L'(x) = 1/x^2 - 1/sinh^2(x), even, L'(0) = 1/3."""
+    small = jnp.abs(x) < _SERIES_X
+    xs = jnp.where(small, 1.0, x)
+    x2 = x * x
+    series = 1 / 3 + x2 * (-1 / 15 + x2 * (2 / 189 + x2 * (-1 / 675 + x2 * (2 / 10395))))
+    # 1/sinh^2 written through exp(-2|x|) so that it underflows to 0 instead of overflowing.
+    e = jnp.exp(-2.0 * jnp.abs(xs))
+    inv_sinh2 = 4.0 * e / (1.0 - e) ** 2
+    return jnp.where(small, series, 1.0 / (xs * xs) - inv_sinh2)
+
+
+@langevin.defjvp
+def _langevin_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return langevin(x), dlangevin(x) * dx
+
+
+def magnetization(h, material):
+    """Anhysteretic magnetization M(H) = Ms L(k H), k = 3 chi_m / Ms (eq. 7)."""
+    ms = material.saturation_magnetization
+    k = 3.0 * material.initial_susceptibility / ms
+    return ms * langevin(k * h)
+
+
+def relative_permeability(h, material):
+    """mu_r = B / (mu0 H) = 1 + M(H)/H (eq. 8 corrected: the printed form drops Ms).
+
+    At H = 0 the limit 1 + chi_m is returned, with finite gradient.
+    """
+    ms = material.saturation_magnetization
+    chi = material.initial_susceptibility
+    k = 3.0 * chi / ms
+    x = k * h
+    small = jnp.abs(x) < _SERIES_X
+    xs = jnp.where(small, 1.0, x)
+    x2 = x * x
+    # L(x)/x as a series near 0: 1/3 - x^2/45 + ...; M/H = Ms k L(x)/x = 3 chi L(x)/x.
+    l_over_x = jnp.where(
+        small, 1 / 3 + x2 * (-1 / 45 + x2 * (2 / 945 + x2 * (-1 / 4725))), langevin(xs) / xs)
+    return 1.0 + 3.0 * chi * l_over_x
+
+
+def area_ratio(design):
+    """a = A_r / (mu_m A_m): the rod's flux, B_r A_r, spread over the outer path of permeability mu_m."""
+    return design.rod.area / (design.coil.return_permeability * design.coil.field_area)
+
+
+def field_residual(h, current, design):
+    """r(H) = H (1 + Ar/Am) + (Ar/Am) M(H) - N I / l_r, zero at the rod field (eq. 1-4).
+
+    Ampere (eq. 2, l_m = l_r): H_m + H_r = N I / l_r. Flux continuity B_m A_m = B_r A_r with
+    B_m = mu0 mu_m H_m and B_r = mu0 (H_r + M) gives H_m = a (H_r + M), a = Ar / (mu_m Am).
+    Equivalent to H_r = N I / (l_r (1 + mu_r a)), the corrected eq. 4 (mu_m = 1 in the paper).
+    """
+    a = area_ratio(design)
+    drive = design.coil.turns * current / design.rod.length
+    return h * (1.0 + a) + a * magnetization(h, design.material) - drive
+
+
+def _residual_slope(h, design):
+    mat = design.material
+    a = area_ratio(design)
+    k = 3.0 * mat.initial_susceptibility / mat.saturation_magnetization
+    return (1.0 + a) + a * mat.saturation_magnetization * k * dlangevin(k * h)
+
+
+NEWTON_ITERATIONS = 8
+
+
+def rod_field(current, design):
+    """Rod field H_r (A/m) for a coil current (A): root of ``field_residual`` (eq. 4 corrected).
+
+    r(H) is odd, increasing and concave for H > 0, so Newton started below the root converges
+    monotonically and quadratically. The start is the larger of two lower bounds, the low-field
+    solution N I / (l_r (1 + (1 + chi_m) Ar/Am)) and the saturated one (N I / l_r - Ms Ar/Am) /
+    (1 + Ar/Am); 8 iterations reach
+    machine precision over the whole Langevin curve (tested). The derivative is taken by the
+    implicit-function theorem: the iterations run under stop_gradient and one final Newton step
+    H = H* - r(H*, p) / r_H(H*) carries dH/dp = -r_p / r_H exactly (r(H*) = 0 at the root).
+    """
+    a = area_ratio(design)
+    chi = design.material.initial_susceptibility
+    drive = design.coil.turns * current / design.rod.length
+    # Both bounds lie below the root (M <= chi_m H and M <= Ms); the larger one is closer.
+    mag = jnp.abs(drive)
+    ms = design.material.saturation_magnetization
+    h0 = jnp.sign(drive) * jnp.maximum(mag / (1.0 + a * (1.0 + chi)), (mag - a * ms) / (1.0 + a))
+    cur_c, design_c = jax.lax.stop_gradient((current, design))
+
+    def newton(_, h):
+        return h - field_residual(h, cur_c, design_c) / _residual_slope(h, design_c)
+
+    h_star = jax.lax.stop_gradient(jax.lax.fori_loop(0, NEWTON_ITERATIONS, newton, jax.lax.stop_gradient(h0)))
+    slope = jax.lax.stop_gradient(_residual_slope(h_star, design_c))
+    return h_star - field_residual(h_star, current, design) / slope
+
+
+def magnetostriction(m, material):
+    """Free strain lambda = lambda_s (M/Ms)^2 (eq. 6; lambda_s is the strain at M = Ms)."""
+    return material.saturation_magnetostriction * (m / material.saturation_magnetization) ** 2
+
+
+def free_strain(current, design):
+    """Magnetostrictive free strain of the rod for a coil current: I -> H -> M -> lambda."""
+    h = rod_field(current, design)
+    return magnetostriction(magnetization(h, design.material), design.material)
+
+
+def blocked_force(current, design):
+    """Blocked force of the rod F_r = E A_r lambda = K_r lambda l_r (eq. 11 corrected)."""
+    return design.material.youngs_modulus * design.rod.area * free_strain(current, design)

@@ -1,0 +1,314 @@
+"""Design parameters of the MS-IDM, grouped as pytrees, with units, ranges and provenance.
+
+Every numeric field carries metadata: ``unit`` (SI), ``range`` (lo, hi, lo_open, hi_open),
+``source`` (paper table, assumption with reason, or calibration) and ``doc``. Construction
+validates concrete values; traced values (inside ``jit``/``vmap``) pass through unchecked.
+See docs/model.md for the reasoning behind every assumed value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, ClassVar
+
+import equinox as eqx
+import jax
+import numpy as np
+
+
+class ParameterError(ValueError):
+    """A parameter value outside its allowed range, or an unknown parameter name."""
+
+
+def param(default, unit, lo, hi, source, doc, *, lo_open=False, hi_open=False):
+    return eqx.field(
+        default=default,
+        metadata=dict(unit=unit, range=(lo, hi, lo_open, hi_open), source=source, doc=doc),
+    )
+
+
+def _range_text(lo, hi, lo_open, hi_open):
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def _check_value(name, value, lo, hi, lo_open, hi_open, unit):
+    if isinstance(value, jax.core.Tracer):
+        return
+    arr = np.asarray(value, dtype=float)
+    allowed = _range_text(lo, hi, lo_open, hi_open)
+    bad = ~np.isfinite(arr)
+    bad |= (arr <= lo) if lo_open else (arr < lo)
+    bad |= (arr >= hi) if hi_open else (arr > hi)
+    if np.any(bad):
+        shown = arr[bad].flat[0] if arr.ndim else arr
+        raise ParameterError(
+            f"{name} = {shown:g} {unit} is outside the allowed range {allowed} {unit}".rstrip()
+        )
+
+
+class _Group(eqx.Module):
+    """A group of parameters; validates every numeric field on construction."""
+
+    group_name: ClassVar[str] = ""
+
+    def __check_init__(self):
+        for f in dataclasses.fields(self):
+            if "range" in f.metadata:
+                lo, hi, lo_open, hi_open = f.metadata["range"]
+                _check_value(
+                    f"{self.group_name}.{f.name}",
+                    getattr(self, f.name),
+                    lo, hi, lo_open, hi_open, f.metadata["unit"],
+                )
+
+
+_PAPER_T1 = "paper, Table 1"
+_PAPER_T2 = "paper, Table 2"
+
+
+class Material(_Group):
+    """Terfenol-D material constants (eq. 5-8, 11)."""
+
+    group_name: ClassVar[str] = "material"
+
+    youngs_modulus: Any = param(26.5e9, "Pa", 0.0, 1e12, _PAPER_T1, "Young's modulus E", lo_open=True)
+    saturation_magnetostriction: Any = param(
+        1200e-6, "1", 0.0, 0.01, _PAPER_T1 + " (the rod's maximum strain, at M = Ms; docs/model.md eq. 6)",
+        "saturation magnetostriction lambda_s", lo_open=True)
+    saturation_magnetization: Any = param(765e3, "A/m", 0.0, 1e7, _PAPER_T1, "saturation magnetization Ms", lo_open=True)
+    initial_susceptibility: Any = param(110.0, "1", 0.0, 1e5, _PAPER_T1, "initial susceptibility chi_m", lo_open=True)
+
+
+class Rod(_Group):
+    """Terfenol-D rod geometry (eq. 1-4, 10)."""
+
+    group_name: ClassVar[str] = "rod"
+
+    length: Any = param(80e-3, "m", 0.0, 10.0, _PAPER_T2, "rod length l_r (= coil length l_m)", lo_open=True)
+    area: Any = param(50.24e-6, "m^2", 0.0, 1.0, _PAPER_T2 + " (Phi 8 mm rod)", "rod cross-section A_r", lo_open=True)
+
+
+class Coil(_Group):
+    """Excitation coil and magnetic circuit (eq. 1-4)."""
+
+    group_name: ClassVar[str] = "coil"
+
+    turns: Any = param(880.0, "1", 0.0, 1e6, _PAPER_T2, "turns of coil N", lo_open=True)
+    field_area: Any = param(
+        157e-6, "m^2", 0.0, 1.0, _PAPER_T2, "area A_m of the coil's flux path outside the rod", lo_open=True)
+    return_permeability: Any = param(
+        1.0, "1", 1.0, 1e6, "paper eq. 3 (B_m = mu0 H_m in the coil's flux path)",
+        "relative permeability mu_m of the flux path outside the rod")
+
+
+class Mechanics(_Group):
+    """Slider / counter-mass mechanics (eq. 9-10)."""
+
+    group_name: ClassVar[str] = "mechanics"
+
+    slider_mass: Any = param(1.33, "kg", 0.0, 1e3, _PAPER_T2, "slider mass M (m_1)", lo_open=True)
+    counter_mass: Any = param(0.31, "kg", 0.0, 1e3, _PAPER_T2, "counter mass m (m_2)", lo_open=True)
+    prestress_stiffness: Any = param(
+        1.0e6, "N/m", 0.0, 1e12,
+        "assumed: disc-spring prestress stack, ~6% of the rod stiffness E*A_r/l_r (not in the paper)",
+        "prestress spring stiffness K_p")
+    rod_damping: Any = param(
+        800.0, "N*s/m", 0.0, 1e7,
+        "assumed: with C_m, damping ratio 0.2 of the rod/counter-mass mode (Terfenol-D Q_m ~ 3-20; not in the paper)",
+        "rod internal damping C_r")
+    counter_mass_damping: Any = param(
+        40.0, "N*s/m", 0.0, 1e7,
+        "assumed: prestress-spring and guide damping of the counter mass, 5% of C_r (not in the paper)",
+        "counter-mass damping C_m (acts on the relative velocity)")
+    spring_arrangement: str = eqx.field(default="parallel", static=True)
+
+    def __check_init__(self):
+        super().__check_init__()
+        if self.spring_arrangement not in ("parallel", "series"):
+            raise ParameterError(
+                f"mechanics.spring_arrangement = {self.spring_arrangement!r} is not allowed; "
+                "use 'parallel' or 'series'")
+
+
+class Friction(_Group):
+    """LuGre friction between slider and pipe, with Stribeck curve (eq. 12)."""
+
+    group_name: ClassVar[str] = "friction"
+
+    bristle_stiffness: Any = param(
+        1.0e8, "N/m", 0.0, 1e12,
+        "assumed: Table 2's 1e-6 N/m is unphysical; 1e8 N/m keeps the presliding range mu_s F_N / sigma_0 "
+        "(80 nm) well below a step, docs/model.md eq. 12",
+        "average bristle stiffness sigma_0", lo_open=True)
+    bristle_damping: Any = param(
+        2.3e4, "N*s/m", 0.0, 1e7,
+        "assumed: critical damping 2 sqrt(sigma_0 M) of the presliding mode; Table 2's 5 N*s/m leaves it "
+        "undamped (preset 'printed' keeps it), docs/model.md eq. 12",
+        "bristle damping sigma_1")
+    viscous: Any = param(0.4, "N*s/m", 0.0, 1e7, _PAPER_T2, "viscous friction coefficient sigma_2")
+    mu_coulomb: Any = param(
+        0.3, "1", 0.0, 10.0,
+        "paper Table 2 (printed as tau_s = 0.3; labels swapped, docs/model.md eq. 12)",
+        "Coulomb (kinetic) friction coefficient, friction at high speed")
+    mu_static: Any = param(
+        0.5, "1", 0.0, 10.0,
+        "paper Table 2 (printed as tau_c = 0.5; labels swapped, docs/model.md eq. 12)",
+        "static friction coefficient, friction at rest")
+    stribeck_velocity: Any = param(1.2e-4, "m/s", 0.0, 10.0, _PAPER_T2, "Stribeck velocity v_s", lo_open=True)
+    gravity: Any = param(9.81, "m/s^2", 0.0, 100.0, "standard gravity; horizontal pipe", "gravitational acceleration g")
+    extra_normal_force: Any = param(
+        0.0, "N", 0.0, 1e6, "assumed 0: no preload between slider and pipe (not in the paper)",
+        "normal force added to the weight (M + m) g")
+    smooth_velocity: Any = param(
+        0.0, "m/s", 0.0, 1.0, "numerical option: 0 uses the exact |v|",
+        "epsilon of the smooth |v| = sqrt(v^2 + eps^2) used in LuGre (for gradients)")
+
+
+WAVEFORMS = ("sawtooth", "triangle", "sine", "arbitrary")
+
+
+class Drive(_Group):
+    """Coil current waveform (section 4: 0-4 A saw-tooth, 10-120 Hz)."""
+
+    group_name: ClassVar[str] = "drive"
+
+    current_min: Any = param(0.0, "A", -100.0, 100.0, "paper section 4 (0-1 V -> 0-4 A)", "lowest current of the wave")
+    current_max: Any = param(4.0, "A", -100.0, 100.0, "paper section 4/5 (0.4-4 A)", "highest current of the wave")
+    frequency: Any = param(10.0, "Hz", 0.0, 1e5, "paper section 5 (10-120 Hz)", "drive frequency f", lo_open=True)
+    rise_fraction: Any = param(
+        0.999, "1", 0.0, 1.0,
+        "assumed: fall over 0.1% of the period (0.1 ms at 10 Hz, under the 0.75 ms rod-mode period), docs/model.md drive",
+        "fraction of the period over which the saw-tooth rises; the fall takes the rest",
+        lo_open=True, hi_open=True)
+    waveform: str = eqx.field(default="sawtooth", static=True)
+    samples: Any = None  # one period of an arbitrary wave, shape in [0, 1], uniformly spaced in phase
+
+    def __check_init__(self):
+        super().__check_init__()
+        if self.waveform not in WAVEFORMS:
+            raise ParameterError(
+                f"drive.waveform = {self.waveform!r} is not allowed; use one of {', '.join(WAVEFORMS)}")
+        if self.waveform == "arbitrary":
+            if self.samples is None or np.ndim(self.samples) != 1 or np.shape(self.samples)[0] < 2:
+                raise ParameterError("drive.samples must be a 1-D array of at least 2 values for waveform 'arbitrary'")
+            if not isinstance(self.samples, jax.core.Tracer):
+                _check_value("drive.samples", self.samples, 0.0, 1.0, False, False, "")
+
+
+class Design(eqx.Module):
+    """One complete IDM design: all parameter groups."""
+
+    material: Material = eqx.field(default_factory=Material)
+    rod: Rod = eqx.field(default_factory=Rod)
+    coil: Coil = eqx.field(default_factory=Coil)
+    mechanics: Mechanics = eqx.field(default_factory=Mechanics)
+    friction: Friction = eqx.field(default_factory=Friction)
+    drive: Drive = eqx.field(default_factory=Drive)
+
+    def __check_init__(self):
+        ar, am = self.rod.area, self.coil.field_area
+        if not (isinstance(ar, jax.core.Tracer) or isinstance(am, jax.core.Tracer)):
+            if np.any(np.asarray(ar) >= np.asarray(am)):
+                raise ParameterError(
+                    f"rod.area = {np.max(ar):g} m^2 must be smaller than coil.field_area = {np.min(am):g} m^2 "
+                    "(the rod sits inside the coil's flux path)")
+        kp = self.mechanics.prestress_stiffness
+        if self.mechanics.spring_arrangement == "series" and not isinstance(kp, jax.core.Tracer):
+            if np.any(np.asarray(kp) <= 0):
+                raise ParameterError(
+                    f"mechanics.prestress_stiffness = {np.min(kp):g} N/m must be in (0, 1e12] N/m "
+                    "when mechanics.spring_arrangement = 'series'")
+
+
+GROUPS = {cls.group_name: cls for cls in (Material, Rod, Coil, Mechanics, Friction, Drive)}
+
+
+def parameter_specs():
+    """Yield (dotted name, field) for every numeric parameter, in a stable order."""
+    for group, cls in GROUPS.items():
+        for f in dataclasses.fields(cls):
+            if "range" in f.metadata:
+                yield f"{group}.{f.name}", f
+
+
+PARAMETER_NAMES = tuple(name for name, _ in parameter_specs())
+
+
+def get_param(design: Design, name: str):
+    group, field = _split(name)
+    return getattr(getattr(design, group), field)
+
+
+def set_params(design: Design, **values) -> Design:
+    """Return a new, validated design with parameters replaced by dotted name.
+
+    Keyword names use ``__`` for the dot when given as keywords; a dict of dotted names can be
+    passed with ``set_params(design, **{"mechanics.slider_mass": 1.0})``.
+    """
+    updates: dict[str, dict[str, Any]] = {}
+    for name, value in values.items():
+        name = name.replace("__", ".")
+        group, field = _split(name)
+        updates.setdefault(group, {})[field] = value
+    groups = {}
+    for group, fields in updates.items():
+        old = getattr(design, group)
+        groups[group] = dataclasses.replace(old, **fields)
+    return dataclasses.replace(design, **groups)
+
+
+def _split(name: str):
+    group, _, field = name.partition(".")
+    cls = GROUPS.get(group)
+    names = [f.name for f in dataclasses.fields(cls)] if cls else []
+    if cls is None or field not in names:
+        close = [n for n in PARAMETER_NAMES if n.endswith("." + field) or n.startswith(group + ".")]
+        hint = f"; did you mean {', '.join(close[:4])}?" if close else "; `msidm params` lists them"
+        raise ParameterError(f"unknown parameter {name!r}{hint}")
+    return group, field
+
+
+def parameter_table(design: Design):
+    """Rows of (name, value, unit, allowed range, source, description) for every parameter."""
+    rows = []
+    for name, f in parameter_specs():
+        lo, hi, lo_open, hi_open = f.metadata["range"]
+        value = get_param(design, name)
+        rows.append(dict(
+            name=name, value=float(np.asarray(value)), unit=f.metadata["unit"],
+            range=_range_text(lo, hi, lo_open, hi_open), lo=lo, hi=hi,
+            source=f.metadata["source"], description=f.metadata["doc"]))
+    return rows
+
+
+def _paper() -> Design:
+    return Design()
+
+
+def _printed() -> Design:
+    """Table 2's friction as printed where it can run: sigma_1 = 5 N*s/m; sigma_0 read as 1e6 N/m."""
+    return set_params(Design(), **{"friction.bristle_stiffness": 1e6, "friction.bristle_damping": 5.0})
+
+
+PRESETS = {
+    "paper": _paper,
+    "printed": _printed,
+}
+
+
+def preset(name: str = "paper") -> Design:
+    """A named design. ``paper``: the paper's Tables 1-2 plus the documented assumptions."""
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise ParameterError(f"unknown preset {name!r}; available: {', '.join(PRESETS)}") from None
+
+
+def rod_stiffness(design: Design):
+    """K_r = E A_r / l_r (eq. 10)."""
+    return design.material.youngs_modulus * design.rod.area / design.rod.length
+
+
+def rod_diameter(design: Design):
+    return 2.0 * (design.rod.area / math.pi) ** 0.5
