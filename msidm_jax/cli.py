@@ -37,16 +37,16 @@ def _parse_set(items):
     return values
 
 
-def build_design(preset_name, sets, current=None, frequency=None):
+def build_design(preset_name, sets, current=None, frequency=None, waveform=None, spring=None):
     """A validated design from a preset, ``--set`` overrides and the shortcut options."""
     from ._params import preset, set_params
 
     design = preset(preset_name)
     values = dict(sets)
-    if current is not None:
-        values["drive.current_max"] = current
-    if frequency is not None:
-        values["drive.frequency"] = frequency
+    for name, value in [("drive.current_max", current), ("drive.frequency", frequency),
+                        ("drive.waveform", waveform), ("mechanics.spring_arrangement", spring)]:
+        if value is not None:
+            values[name] = value
     return set_params(design, **values) if values else design
 
 
@@ -125,7 +125,8 @@ def cmd_simulate(args):
         raise UserError(f"--cycles = {args.cycles} must be at least 2 (the first cycle is the start-up transient)")
     if args.samples_per_cycle < 1:
         raise UserError(f"--samples-per-cycle = {args.samples_per_cycle} must be at least 1")
-    design = build_design(args.preset, _parse_set(args.set), args.current, args.frequency)
+    design = build_design(args.preset, _parse_set(args.set), args.current, args.frequency,
+                          args.waveform, args.spring_arrangement)
     _enable_x64()
     from ._simulate import simulate
 
@@ -185,6 +186,9 @@ def make_parser():
     s.add_argument("--current", type=_number, help="peak current, A (sets drive.current_max)")
     s.add_argument("--frequency", type=_number, help="drive frequency, Hz (sets drive.frequency)")
     s.add_argument("--cycles", type=_positive_int, default=10)
+    s.add_argument("--waveform", choices=["sawtooth", "triangle", "sine"], help="drive waveform (default sawtooth)")
+    s.add_argument("--spring-arrangement", choices=["parallel", "series"],
+                   help="prestress spring with the rod (default parallel; series is eq. 10 as printed)")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="set any parameter by dotted name (SI)")
     s.add_argument("--json", action="store_true", help="print the results as JSON")
     s.add_argument("--trajectory", metavar="FILE.csv", help="write the time series as CSV")
