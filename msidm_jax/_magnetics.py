@@ -64,7 +64,7 @@ def relative_permeability(h, material):
     x2 = x * x
     # L(x)/x as a series near 0: 1/3 - x^2/45 + ...; M/H = Ms k L(x)/x = 3 chi L(x)/x.
     l_over_x = jnp.where(
-        small, 1 / 3 + x2 * (-1 / 45 + x2 * (2 / 945 + x2 * (-1 / 4725))), langevin(xs) / xs)
+        small, 1 / 3 + x2 * (-1 / 45 + x2 * (2 / 945 + x2 * (-1 / 4725 + x2 * (2 / 93555)))), langevin(xs) / xs)
     return 1.0 + 3.0 * chi * l_over_x
 
 
