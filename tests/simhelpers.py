@@ -1,0 +1,42 @@
+"""Shared, compile-once helpers for the simulator tests.
+
+Compilation dominates the run time of the suite, so every test that calls ``simulate`` with the
+same static options goes through the one jitted function defined here (``jax.jit`` traces the
+design's float leaves, so a new parameter value does not recompile).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import msidm_jax as mj
+
+
+@functools.cache
+def jitted_simulate(n_cycles: int, samples_per_cycle: int, friction: bool = True, **options):
+    """``simulate`` jitted for one set of static options (cached, so compiled once per set)."""
+    return jax.jit(lambda design: mj.simulate(
+        design, n_cycles, samples_per_cycle=samples_per_cycle, friction=friction, **options))
+
+
+def short_run(design):
+    """The workhorse run: 3 cycles, one saved sample per cycle (the cycle boundaries), with friction."""
+    return jitted_simulate(3, 1)(design)
+
+
+def with_params(design, **dotted):
+    """set_params with dotted names, values as floats (int leaves would change the jit signature)."""
+    return mj.set_params(design, **{k: float(v) for k, v in dotted.items()})
+
+
+def stack_designs(designs):
+    """A batch of designs with the same static fields: leaves stacked along a new leading axis."""
+    return jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(x, dtype=float) for x in leaves]), *designs)
+
+
+def as_float(x):
+    return float(np.asarray(x))
