@@ -91,8 +91,9 @@ def simulate(
     drive = design.drive
     t_end = n_cycles / drive.frequency
     ts = save_times(drive, n_cycles, samples_per_cycle)
+    jumps = kink_times(drive, n_cycles)  # empty for a sine, which diffrax's jump_ts does not accept
     controller = diffrax.ClipStepSizeController(
-        diffrax.PIDController(rtol=rtol, atol=atol), jump_ts=kink_times(drive, n_cycles))
+        diffrax.PIDController(rtol=rtol, atol=atol), jump_ts=jumps if jumps.shape[0] else None)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         SOLVERS[solver](),
