@@ -125,16 +125,17 @@ def test_simulate_with_other_waveforms(waveform):
 
 
 def test_arbitrary_sawtooth_samples_reproduce_the_sawtooth():
-    """Samples k/999, k = 0..999, interpolated periodically ARE the saw-tooth with rise_fraction 0.999
-    (rise over 999/1000 of the period, fall back to 0 over the last 1/1000), so both must step alike."""
-    n = 1000
+    """Samples k/99, k = 0..99, interpolated periodically ARE the saw-tooth with rise_fraction 0.99
+    (rise over 99/100 of the period, fall back to 0 over the last 1/100), so both must step alike."""
+    n = 100
     samples = jnp.arange(n) / (n - 1.0)
-    ref = mj.Design()  # saw-tooth, rise_fraction 0.999
+    ref = mj.set_params(mj.Design(), **{"drive.rise_fraction": 0.99})
     arb = mj.Design(drive=mj.Drive(waveform="arbitrary", samples=samples))
     t = jnp.linspace(0.0, 0.3, 3001)
     np.testing.assert_allclose(np.asarray(mj.current(t, arb.drive)), np.asarray(mj.current(t, ref.drive)),
                                rtol=1e-12, atol=1e-12)
     sim = jitted_simulate(3, 1)(arb)
     assert int(sim.status) == 0
-    want = short_run(ref).steps
-    np.testing.assert_allclose(np.asarray(sim.steps), np.asarray(want), rtol=1e-4)
+    want = short_run(ref)
+    assert int(want.status) == 0 and float(want.steady_step) > 0
+    np.testing.assert_allclose(np.asarray(sim.steps), np.asarray(want.steps), rtol=1e-4)
