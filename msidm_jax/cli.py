@@ -199,6 +199,10 @@ def make_parser():
     s.add_argument("--atol", type=_number, default=1e-12)
     s.set_defaults(func=cmd_simulate)
 
+    from .sweep import add_sweep_parser  # msidm sweep CONFIG.toml (msidm_jax/sweep.py)
+
+    add_sweep_parser(sub)
+
     return p
 
 
