@@ -64,7 +64,7 @@ def eq13_rederived(t, design, current=None, friction=True):
     the slider slides forward against F_mu = mu_c F_N:
         X(t) = x_cm(t) - m/(M+m) (u(t) - u0),   x_cm = -F_mu t^2 / (2 (M+m)),
         u(t) = u_inf + (u0 - u_inf) e^{-xi wn t} (cos wd t + xi wn / wd sin wd t),
-        u_inf = -mu F_mu / (M K),  mu = M m / (M+m),  wn^2 = K / mu,  xi = C / (2 sqrt(K mu)).
+        u_inf = +mu F_mu / (M K),  mu = M m / (M+m),  wn^2 = K / mu,  xi = C / (2 sqrt(K mu)).
     Valid while the slider keeps sliding forward (until its velocity first returns to zero).
     """
     mech = design.mechanics
@@ -76,10 +76,10 @@ def eq13_rederived(t, design, current=None, friction=True):
     fmu = design.friction.mu_coulomb * normal_force(design) if friction else 0.0
     wn, xi, wd = _modal(k, c, big_m, m)
     decay = jnp.exp(-xi * wn * t) * (jnp.cos(wd * t) + xi * wn / wd * jnp.sin(wd * t))
-    # Relative coordinate: mu u'' + c u' + k u = -mu F_mu / M (friction on the slider only), so
-    # u -> u_inf = -mu F_mu / (M k); u(t) = u_inf + (u0 - u_inf) * decay.
+    # Relative coordinate: mu u'' + c u' + k u = +mu F_mu / M (friction brakes the slider only, stretching u), so
+    # u -> u_inf = +mu F_mu / (M k); u(t) = u_inf + (u0 - u_inf) * decay.
     mu = big_m * m / (big_m + m)
-    u_inf = -mu * fmu / (big_m * k)
+    u_inf = mu * fmu / (big_m * k)
     u = u_inf + (u0 - u_inf) * decay
     x_cm = -fmu * t**2 / (2.0 * (big_m + m))
     return x_cm - m / (big_m + m) * (u - u0)

@@ -10,8 +10,10 @@ from __future__ import annotations
 import functools
 
 import jax
+import mpmath as mp
 import jax.numpy as jnp
 import numpy as np
+from scipy.optimize import brentq
 
 import msidm_jax as mj
 
@@ -40,3 +42,29 @@ def stack_designs(designs):
 
 def as_float(x):
     return float(np.asarray(x))
+
+
+def mp_langevin(x):
+    """coth(x) - 1/x in mpmath (call with mp.mp.dps >= 50: it cancels catastrophically near 0)."""
+    x = mp.mpf(x)
+    return mp.coth(x) - 1 / x
+
+
+def drive_field(current, design):
+    return design.coil.turns * current / design.rod.length
+
+
+def independent_rod_field(current, design):
+    """Root of H (1 + mu_r(H) a) = N I / l_r with mu_r = 1 + M/H (corrected eq. 4), by bracketing."""
+    a = design.rod.area / (design.coil.return_permeability * design.coil.field_area)
+    ms, chi = design.material.saturation_magnetization, design.material.initial_susceptibility
+    k = 3 * chi / ms
+    hd = drive_field(current, design)
+
+    def r(h):
+        m = ms * mp_langevin(k * h) if h != 0 else mp.mpf(0)
+        return float(mp.mpf(h) * (1 + a) + a * m - hd)
+
+    # 0 <= H <= N I / l_r (the rod field never exceeds the drive)
+    with mp.workdps(60):
+        return brentq(r, 0.0, hd, xtol=1e-300, rtol=1e-15, maxiter=500)

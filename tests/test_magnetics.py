@@ -13,20 +13,16 @@ import jax.numpy as jnp
 import mpmath as mp
 import numpy as np
 import pytest
-from scipy.optimize import brentq
 
 import msidm_jax as mj
 from msidm_jax import _magnetics
+
+from simhelpers import drive_field, independent_rod_field, mp_langevin
 
 mp.mp.dps = 60  # low precision mpmath cancels catastrophically in coth(x) - 1/x near 0
 
 DESIGN = mj.Design()
 MAT = DESIGN.material
-
-
-def mp_langevin(x):
-    x = mp.mpf(x)
-    return mp.coth(x) - 1 / x
 
 
 def mp_dlangevin(x):
@@ -115,25 +111,6 @@ def test_relative_permeability():
 # ---------------------------------------------------------------- rod field (implicit solve)
 
 CURRENTS = np.concatenate([[0.0], np.logspace(-6, 4, 121)])
-
-
-def drive_field(current, design):
-    return design.coil.turns * current / design.rod.length
-
-
-def independent_rod_field(current, design):
-    """Root of H (1 + mu_r(H) a) = N I / l_r with mu_r = 1 + M/H (corrected eq. 4), by bracketing."""
-    a = design.rod.area / (design.coil.return_permeability * design.coil.field_area)
-    ms, chi = design.material.saturation_magnetization, design.material.initial_susceptibility
-    k = 3 * chi / ms
-    hd = drive_field(current, design)
-
-    def r(h):
-        m = ms * mp_langevin(k * h) if h != 0 else mp.mpf(0)
-        return float(mp.mpf(h) * (1 + a) + a * m - hd)
-
-    # 0 <= H <= N I / l_r (the rod field never exceeds the drive)
-    return brentq(r, 0.0, hd, xtol=1e-300, rtol=1e-15, maxiter=500)
 
 
 def test_rod_field_residual_machine_precision():
