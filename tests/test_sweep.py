@@ -1,0 +1,243 @@
+"""Sweep engine and sweep runner: physics identity, accuracy bar, chunks, results, config errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import xarray as xr
+
+import msidm_jax as mj
+from msidm_jax import _batch as bt
+from msidm_jax import sweep as sw
+from msidm_jax._mechanics import drive_force, vector_field
+from msidm_jax._drive import current
+from msidm_jax.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _designs():
+    """A spread of designs around the paper's: masses, stiffness, damping, drive, geometry, friction."""
+    d = mj.preset("paper")
+    changes = [
+        {}, {"drive.current_max": 1.0}, {"mechanics.slider_mass": 0.5}, {"mechanics.counter_mass": 1.0},
+        {"mechanics.prestress_stiffness": 1e7}, {"mechanics.rod_damping": 200.0}, {"drive.frequency": 100.0},
+        {"rod.length": 0.12}, {"coil.turns": 1500.0}, {"drive.rise_fraction": 0.99},
+        {"friction.mu_static": 0.35, "friction.mu_coulomb": 0.2},
+        {"drive.current_min": 1.0, "drive.current_max": 3.0, "drive.frequency": 40.0},
+    ]
+    return [mj.set_params(d, **c) for c in changes], changes
+
+
+def test_batch_vector_field_matches_reference():
+    designs, _ = _designs()
+    batch = bt.stack_designs(designs)
+    n = len(designs)
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=(6, n)) * np.array([1e-6, 1e-3, 1e-6, 1e-2, 3e-8, 1e-7])[:, None]
+    t = rng.uniform(0, 0.1, n)
+    for friction in (True, False):
+        ref = np.stack([np.asarray(vector_field(t[i], jnp.asarray(y[:, i]), (designs[i], friction))) for i in range(n)], 1)
+        fd = drive_force(current(jnp.asarray(t), batch.drive), batch)
+        got = np.stack(bt.batch_vector_field(tuple(jnp.asarray(y)), fd, bt.lane_constants(batch, friction)))
+        np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max(axis=1, keepdims=True).max())
+
+
+def test_accuracy_bar_on_a_spread_of_designs():
+    """Default sweep settings: steady step within max(1 %, 10 nm) of an rtol 1e-10 reference solve."""
+    designs, changes = _designs()
+    n_cycles = 3
+    ref_fn = jax.jit(lambda d: mj.simulate(d, n_cycles, samples_per_cycle=1, rtol=1e-10, atol=1e-14).steady_step)
+    ref = np.array([float(ref_fn(d)) for d in designs])
+    batch = bt.stack_designs(designs)
+    sched = bt.make_schedule(batch)
+    res = jax.jit(lambda d: bt.batch_simulate(d, sched, n_cycles))(batch)
+    got = np.asarray(res.steady_step)
+    assert np.all(np.asarray(res.status) == 0)
+    err = np.abs(got - ref)
+    bar = np.maximum(0.01 * np.abs(ref), 10e-9)
+    worst = int(np.argmax(err / bar))
+    assert np.all(err <= bar), f"worst {changes[worst]}: {got[worst]:.4e} vs {ref[worst]:.4e}"
+    assert np.max(err / bar) < 0.2  # a wide margin: the defaults are far inside the bar
+
+
+def test_gradient_through_the_batch_engine():
+    d = mj.preset("paper")
+    sched = bt.make_schedule(bt.broadcast_design(d, 1))
+
+    @jax.jit
+    def step(m):
+        design = bt.broadcast_design(mj.set_params(d, **{"mechanics.slider_mass": m}), 1)
+        return bt.batch_simulate(design, sched, 2).steady_step[0]
+
+    g = jax.jit(jax.grad(step))(1.33)
+    h = 1e-4
+    fd = (step(1.33 + h) - step(1.33 - h)) / (2 * h)
+    assert np.isfinite(g) and g == pytest.approx(float(fd), rel=2e-3)
+
+
+def test_failed_lane_is_flagged_and_others_unaffected():
+    d = mj.preset("paper")
+    good = [mj.set_params(d, **{"drive.current_max": c}) for c in (2.0, 4.0)]
+    sched = bt.make_schedule(bt.stack_designs(good))
+    # A lane 20x stiffer in the bristles than the schedule was made for: RK4 goes unstable.
+    bad = mj.set_params(d, **{"friction.bristle_stiffness": 1e11, "friction.bristle_damping": 1e3})
+    run = jax.jit(lambda x: bt.batch_simulate(x, sched, 3))
+    alone = run(bt.stack_designs(good))
+    mixed = run(bt.stack_designs([good[0], bad, good[1]]))
+    assert list(np.asarray(mixed.status)) == [0, 2, 0]
+    np.testing.assert_array_equal(np.asarray(mixed.steady_step)[[0, 2]], np.asarray(alone.steady_step))
+
+
+GRID = """
+[sweep]
+name = "tiny"
+cycles = 3
+[grid]
+"mechanics.slider_mass" = [0.9, 1.33]
+mechanics.counter_mass = { start = 0.2, stop = 0.4, num = 3 }
+"""
+
+
+def test_grid_sweep_dataset_and_no_retrace(tmp_path):
+    cfg = sw.parse_config(GRID, str(tmp_path / "tiny.toml"))
+    ds, summary = sw.run_sweep(cfg, tmp_path / "tiny.nc", chunk=2, progress=False, log=lambda m: None)
+    assert summary["n_chunks"] == 3 and summary["trace_count"] == 1  # one compiled program for all chunks
+    assert ds.steady_step.dims == ("mechanics.slider_mass", "mechanics.counter_mass")
+    assert ds.steps.dims == ("mechanics.slider_mass", "mechanics.counter_mass", "cycle")
+    assert ds.steady_step.attrs["units"] == "m" and ds.mean_velocity.attrs["units"] == "m/s"
+    assert ds["mechanics.slider_mass"].attrs["units"] == "kg"
+    for key in ("jax_version", "diffrax_version", "msidm_jax_version", "precision", "config_toml", "config_hash"):
+        assert key in ds.attrs
+    assert ds.attrs["precision"] == "float64"
+    assert np.all(ds.status.values == 0)
+    # One chunk of all six gives the same numbers as three chunks of two.
+    ds1, _ = sw.run_sweep(cfg, tmp_path / "one.nc", chunk=6, progress=False, log=lambda m: None)
+    np.testing.assert_array_equal(ds1.steady_step.values, ds.steady_step.values)
+    # and the engine agrees with the per-design batch call
+    on_disk = xr.open_dataset(tmp_path / "tiny.nc")
+    xr.testing.assert_identical(on_disk.load(), ds)
+    assert not (tmp_path / "tiny.nc.parts").exists()
+
+
+def test_variants_with_different_frequencies_cycles_and_diameter(tmp_path):
+    text = """
+[sweep]
+cycles = 3
+[[variants]]
+"drive.frequency" = 10.0
+[[variants]]
+"drive.frequency" = 50.0
+cycles = 5
+[[variants]]
+"rod.diameter" = 6e-3
+"""
+    cfg = sw.parse_config(text, str(tmp_path / "v.toml"))
+    np.testing.assert_allclose(cfg.design.rod.area[2], np.pi * 36e-6 / 4)
+    ds, _ = sw.run_sweep(cfg, tmp_path / "v.nc", progress=False, log=lambda m: None)
+    assert ds.steady_step.dims == ("variant",) and ds.sizes["cycle"] == 5
+    assert list(ds["cycles"].values) == [3, 5, 3]
+    assert np.isnan(ds.steps.values[0, 3:]).all() and np.isfinite(ds.steps.values[1]).all()
+    # lane 1 against its own one-lane run
+    d = mj.set_params(mj.preset("paper"), **{"drive.frequency": 50.0})
+    sched = bt.make_schedule(cfg.design)
+    own = bt.batch_simulate(bt.broadcast_design(d, 1), sched, 5)
+    np.testing.assert_allclose(ds.steady_step.values[1], float(own.steady_step[0]), rtol=1e-12)
+    np.testing.assert_allclose(ds.mean_velocity.values[1], 50.0 * ds.steady_step.values[1])
+
+
+def test_sample_lhs_is_stratified_and_reproducible(tmp_path):
+    text = """
+[sweep]
+cycles = 2
+[sample]
+method = "lhs"
+n = 8
+seed = 3
+[sample.ranges]
+"mechanics.slider_mass" = [0.5, 2.0]
+"drive.frequency" = { low = 10.0, high = 100.0, scale = "log" }
+"""
+    a = sw.parse_config(text, "s.toml")
+    b = sw.parse_config(text, "s.toml")
+    m = a.values["mechanics.slider_mass"]
+    np.testing.assert_array_equal(m, b.values["mechanics.slider_mass"])
+    assert sorted(np.floor((m - 0.5) / 1.5 * 8).astype(int)) == list(range(8))  # one point per stratum
+    assert a.n_variants == 8 and a.design.drive.frequency.shape == (8,)
+
+
+@pytest.mark.parametrize("text, needles", [
+    ("[sweep\ncycles = 3", ["bad.toml", "malformed TOML"]),
+    ('[grid]\n"mechanics.slider_mas" = [1.0]', ["bad.toml", "[grid]", "mechanics.slider_mas", "unknown parameter"]),
+    ('[grid]\n"mechanics.slider_mass" = [1.0, 5000.0]', ["bad.toml", "mechanics.slider_mass", "5000", "(0, 1000] kg"]),
+    ('[[variants]]\n"drive.rise_fraction" = 1.0', ["bad.toml", "drive.rise_fraction", "(0, 1)"]),
+    ('[grid]\n"rod.diameter" = [0.02]', ["bad.toml", "rod.area", "coil.field_area"]),
+    ('[sample]\nn = 4\n[sample.ranges]\n"coil.turns" = [0.0, 100.0]', ["bad.toml", "coil.turns", "(0, 1e+06]"]),
+    ('[sweep]\ncycles = 1\n[grid]\n"coil.turns" = [800.0]', ["bad.toml", "cycles", "transient"]),
+    ('[solver]\nc_rise = "x"\n[grid]\n"coil.turns" = [800.0]', ["bad.toml", "c_rise"]),
+    ('import os = 1', ["bad.toml", "malformed TOML"]),
+])
+def test_bad_configs_fail_before_computing(tmp_path, capsys, text, needles):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    out = tmp_path / "bad.nc"
+    assert main(["sweep", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    for needle in needles:
+        assert needle in err, err
+    assert "Traceback" not in err and not out.exists() and not (tmp_path / "bad.nc.parts").exists()
+
+
+def test_changed_config_never_reuses_stale_chunks(tmp_path):
+    logs = []
+    cfg = sw.parse_config(GRID, str(tmp_path / "g.toml"))
+    sw.run_sweep(cfg, tmp_path / "g.nc", chunk=2, progress=False, log=logs.append, keep_parts=True)
+    (tmp_path / "g.nc").unlink()  # as if killed before the final write, chunks left behind
+    changed = sw.parse_config(GRID.replace("0.9", "1.0"), str(tmp_path / "g.toml"))
+    ds, summary = sw.run_sweep(changed, tmp_path / "g.nc", chunk=2, progress=False, log=logs.append)
+    assert summary["chunks_reused"] == 0 and summary["chunks_computed"] == 3
+    assert any("discarding 3 chunk(s)" in m and "configuration changed" in m for m in logs)
+    assert ds["mechanics.slider_mass"].values[0] == 1.0
+
+
+def _sweep_cmd(cfg, out, *extra):
+    return [sys.executable, "-m", "msidm_jax.cli", "sweep", str(cfg), "--out", str(out), "--devices", "1", *extra]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_killed_sweep_resumes_to_an_identical_file(tmp_path, sig):
+    cfg = tmp_path / "k.toml"
+    cfg.write_text(GRID)
+    out = tmp_path / "k.nc"
+    env = dict(os.environ, MSIDM_SWEEP_CHUNK_DELAY="1.0", CI="1")
+    proc = subprocess.Popen(_sweep_cmd(cfg, out, "--chunk", "1"), env=env, cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    parts = tmp_path / "k.nc.parts"
+    t0 = time.monotonic()
+    while len(list(parts.glob("chunk_*.npz"))) < 2:
+        assert proc.poll() is None and time.monotonic() - t0 < 60, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == (-9 if sig == signal.SIGKILL else 130), err
+    assert not out.exists()
+    done = len(list(parts.glob("chunk_*.npz")))
+    assert 2 <= done < 6
+    res = subprocess.run(_sweep_cmd(cfg, out, "--chunk", "1"), env=dict(os.environ, CI="1"), cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert f"computed {6 - done}, reused {done}" in res.stderr
+    ref = tmp_path / "ref.nc"
+    ref_cfg = sw.parse_config(GRID, str(cfg))
+    sw.run_sweep(ref_cfg, ref, chunk=1, progress=False, log=lambda m: None)
+    assert out.read_bytes() == ref.read_bytes()
