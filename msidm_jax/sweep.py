@@ -705,7 +705,8 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
                    trace_count=engine.trace_count, config_hash=h, process_id=process_id)
     if process_id != 0:
         return None, summary
-    _wait_for(lambda: len(store.done()) == n_chunks, wait_timeout if num_processes > 1 else 0.0)
+    # Chunk files appear atomically, so existence means complete; then they are loaded and checked.
+    _wait_for(lambda: all(store._file(i).exists() for i in range(n_chunks)), wait_timeout if num_processes > 1 else 0.0)
     parts = [store.load(i) for i in range(n_chunks)]
     if any(p is None for p in parts):
         raise RuntimeError(f"{store.dir}: chunks missing after the run")
