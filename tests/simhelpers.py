@@ -12,7 +12,6 @@ import functools
 import jax
 import mpmath as mp
 import jax.numpy as jnp
-import numpy as np
 from scipy.optimize import brentq
 
 import msidm_jax as mj
@@ -38,10 +37,6 @@ def with_params(design, **dotted):
 def stack_designs(designs):
     """A batch of designs with the same static fields: leaves stacked along a new leading axis."""
     return jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(x, dtype=float) for x in leaves]), *designs)
-
-
-def as_float(x):
-    return float(np.asarray(x))
 
 
 def mp_langevin(x):
