@@ -203,6 +203,10 @@ def make_parser():
 
     add_sweep_parser(sub)
 
+    from .optimize import add_parser as add_optimize_parser  # msidm optimize CONFIG.toml (msidm_jax/optimize.py)
+
+    add_optimize_parser(sub)
+
     return p
 
 

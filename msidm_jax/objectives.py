@@ -1,0 +1,294 @@
+"""Differentiable design objectives built on ``simulate``: step, resolution, range, linearity, speed.
+
+Every metric is a pure function of a ``Design`` (plus static options), so it can be jitted,
+vmapped over a batch of designs and differentiated with ``jax.grad``. ``value_and_grad``
+differentiates any metric with respect to a subset of design parameters named by their dotted
+names (``"mechanics.slider_mass"``, ``"coil.turns"``, ``"rod.diameter"``, ...), by reverse mode
+through diffrax's checkpointed adjoint (default) or by forward mode (``mode="forward"``,
+``diffrax.ForwardMode``), which docs/optimization.md compares.
+
+Conventions: currents in A, frequencies in Hz, steps in m, speeds in m/s. A metric evaluated at
+``current=None`` / ``frequency=None`` uses the design's own ``drive.current_max`` /
+``drive.frequency`` (so that they can be design variables too).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, NamedTuple, Sequence
+
+import diffrax
+import jax
+import jax.numpy as jnp
+
+from ._params import Design, ParameterError, _split, get_param
+from ._simulate import simulate
+
+# Derived design variables: name -> (getter, setter returning {dotted name: value}, unit).
+DERIVED = {
+    "rod.diameter": (
+        lambda d: 2.0 * jnp.sqrt(d.rod.area / math.pi),
+        lambda v: {"rod.area": math.pi * v * v / 4.0},
+        "m",
+    ),
+}
+
+# The design parameters issue 4 names (plus the magnetic return path and the drive), used as the
+# default set for gradient checks and the benchmark.
+DESIGN_PARAMETERS = (
+    "mechanics.slider_mass",
+    "mechanics.counter_mass",
+    "mechanics.prestress_stiffness",
+    "mechanics.rod_damping",
+    "mechanics.counter_mass_damping",
+    "coil.turns",
+    "coil.field_area",
+    "coil.return_permeability",
+    "rod.length",
+    "rod.area",
+    "friction.mu_static",
+    "friction.mu_coulomb",
+    "friction.viscous",
+    "friction.stribeck_velocity",
+    "friction.bristle_stiffness",
+    "friction.bristle_damping",
+    "drive.current_max",
+)
+
+PAPER_CURRENTS = (0.4, 4.0)  # the paper's linear working range, A
+
+
+class Fidelity(NamedTuple):
+    """Simulation settings of an objective evaluation (all static under jit).
+
+    The default is the optimizer's fidelity: 3 cycles, the first discarded as the start-up
+    transient, one saved sample per cycle (the step needs only the cycle boundaries).
+    """
+
+    n_cycles: int = 3
+    n_transient: int = 1
+    samples_per_cycle: int = 1
+    rtol: float = 1e-8
+    atol: float = 1e-12
+    solver: str = "tsit5"
+    mode: str = "reverse"  # "reverse" (RecursiveCheckpointAdjoint) or "forward" (diffrax.ForwardMode)
+    checkpoints: int | None = None  # reverse mode: stored steps (None: diffrax's default for max_steps)
+
+
+FAST = Fidelity()
+TIGHT = Fidelity(n_cycles=6, n_transient=2, rtol=1e-10, atol=1e-15)
+
+
+def _adjoint(mode, checkpoints=None):
+    if mode == "reverse":
+        return diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints)
+    if mode == "forward":
+        return diffrax.ForwardMode()
+    raise ValueError(f"mode = {mode!r}: use 'reverse' or 'forward'")
+
+
+def check_names(names: Sequence[str]):
+    """Raise ParameterError for an unknown design-variable name."""
+    for name in names:
+        if name not in DERIVED:
+            _split(name)
+
+
+def get_value(design: Design, name: str):
+    """A design variable by dotted name (a parameter or a derived one such as rod.diameter)."""
+    if name in DERIVED:
+        return DERIVED[name][0](design)
+    return get_param(design, name)
+
+
+def with_params(design: Design, values: dict) -> Design:
+    """``design`` with variables replaced by dotted name; works on traced values (jit/vmap/grad)."""
+    flat = {}
+    for name, value in values.items():
+        if name in DERIVED:
+            flat.update(DERIVED[name][1](value))
+        else:
+            flat[name] = value
+    groups: dict = {}
+    for name, value in flat.items():
+        group, field = _split(name)
+        groups.setdefault(group, {})[field] = value
+    return dataclasses.replace(
+        design, **{g: dataclasses.replace(getattr(design, g), **f) for g, f in groups.items()})
+
+
+def at_drive(design: Design, current=None, frequency=None) -> Design:
+    """The design driven at peak ``current`` (A) and ``frequency`` (Hz); None keeps the design's own."""
+    values = {}
+    if current is not None:
+        values["drive.current_max"] = current
+    if frequency is not None:
+        values["drive.frequency"] = frequency
+    return with_params(design, values) if values else design
+
+
+def run(design: Design, fidelity: Fidelity = FAST):
+    """``simulate`` at a fidelity."""
+    f = fidelity
+    return simulate(design, f.n_cycles, samples_per_cycle=f.samples_per_cycle, n_transient=f.n_transient,
+                    solver=f.solver, rtol=f.rtol, atol=f.atol, adjoint=_adjoint(f.mode, f.checkpoints))
+
+
+# --------------------------------------------------------------------------------------- metrics
+
+def steady_step(design: Design, current=None, frequency=None, *, fidelity: Fidelity = FAST):
+    """Steady step (m) at peak current (A) and frequency (Hz)."""
+    return run(at_drive(design, current, frequency), fidelity).steady_step
+
+
+def mean_speed(design: Design, frequency=None, current=None, *, fidelity: Fidelity = FAST):
+    """Mean slider speed (m/s) = steady step x frequency."""
+    d = at_drive(design, current, frequency)
+    return run(d, fidelity).steady_step * d.drive.frequency
+
+
+def step_resolution(design: Design, min_current: float = PAPER_CURRENTS[0], frequency=None, *,
+                    fidelity: Fidelity = FAST):
+    """Step resolution (m): the step at the minimum usable current (default the paper's 0.4 A)."""
+    return steady_step(design, min_current, frequency, fidelity=fidelity)
+
+
+def step_curve(design: Design, currents, frequency=None, *, fidelity: Fidelity = FAST):
+    """Steps (m) at each peak current of ``currents`` (vmapped over the currents)."""
+    currents = jnp.asarray(currents, dtype=float)
+    return jax.vmap(lambda i: steady_step(design, i, frequency, fidelity=fidelity))(currents)
+
+
+def step_range(design: Design, currents=PAPER_CURRENTS, frequency=None, *, fidelity: Fidelity = FAST):
+    """Step range: step at the highest current over step at the lowest (steps grow with current)."""
+    lo, hi = min(currents), max(currents)
+    s = step_curve(design, (lo, hi), frequency, fidelity=fidelity)
+    return s[1] / s[0]
+
+
+def linear_fit(currents, steps):
+    """Least-squares line s = a + b I: (a, b, R^2, max |deviation| / (max s - min s))."""
+    i = jnp.asarray(currents, dtype=float)
+    ic = i - jnp.mean(i)
+    sc = steps - jnp.mean(steps)
+    b = jnp.sum(ic * sc) / jnp.sum(ic * ic)
+    a = jnp.mean(steps) - b * jnp.mean(i)
+    resid = steps - (a + b * i)
+    ss_tot = jnp.sum(sc * sc)
+    safe = jnp.where(ss_tot > 0, ss_tot, 1.0)
+    r2 = jnp.where(ss_tot > 0, 1.0 - jnp.sum(resid * resid) / safe, 1.0)
+    span = jnp.max(steps) - jnp.min(steps)
+    dev = jnp.where(span > 0, jnp.max(jnp.abs(resid)) / jnp.where(span > 0, span, 1.0), 0.0)
+    return a, b, r2, dev
+
+
+def linearity_currents(n: int = 5, lo: float = PAPER_CURRENTS[0], hi: float = PAPER_CURRENTS[1]):
+    return tuple(float(x) for x in jnp.linspace(lo, hi, n))
+
+
+def linearity(design: Design, currents=None, frequency=None, *, measure: str = "r2",
+              fidelity: Fidelity = FAST):
+    """Linearity of step versus current over 0.4-4 A (5 currents by default).
+
+    measure ``"r2"``: coefficient of determination of the least-squares line (1 = linear);
+    ``"max_deviation"``: the largest deviation from that line over the step span (0 = linear).
+    """
+    currents = linearity_currents() if currents is None else tuple(currents)
+    _, _, r2, dev = linear_fit(currents, step_curve(design, currents, frequency, fidelity=fidelity))
+    if measure == "r2":
+        return r2
+    if measure == "max_deviation":
+        return dev
+    raise ValueError(f"measure = {measure!r}: use 'r2' or 'max_deviation'")
+
+
+METRICS: dict[str, Callable] = {
+    "step": steady_step,
+    "speed": mean_speed,
+    "resolution": step_resolution,
+    "range": step_range,
+    "linearity": linearity,
+}
+
+
+def report(design: Design, frequency=None, *, currents=PAPER_CURRENTS, n_linearity: int = 5,
+           fidelity: Fidelity = TIGHT) -> dict:
+    """Every metric of one design (floats, SI); used for the baseline-vs-optimized tables."""
+    lin = linearity_currents(n_linearity, min(currents), max(currents))
+    grid = tuple(sorted(set(lin) | set(currents) | {float(design.drive.current_max)}))
+    sims = jax.vmap(lambda i: run(at_drive(design, i, frequency), fidelity))(jnp.asarray(grid))
+    steps = dict(zip(grid, [float(s) for s in sims.steady_step]))
+    _, slope, r2, dev = linear_fit(lin, jnp.asarray([steps[i] for i in lin]))
+    f = float(design.drive.frequency if frequency is None else frequency)
+    i_lo, i_hi, i_own = min(currents), max(currents), float(design.drive.current_max)
+    return {
+        "frequency_Hz": f,
+        f"step_at_{i_lo:g}A_m": steps[i_lo],
+        f"step_at_{i_hi:g}A_m": steps[i_hi],
+        f"step_at_drive_{i_own:g}A_m": steps[i_own],
+        "step_range": steps[i_hi] / steps[i_lo] if steps[i_lo] != 0 else float("inf"),
+        "linearity_r2": float(r2),
+        "linearity_max_deviation": float(dev),
+        "step_slope_m_per_A": float(slope),
+        f"speed_at_{i_hi:g}A_m_s": steps[i_hi] * f,
+        "status": int(jnp.max(sims.status)),
+    }
+
+
+# ------------------------------------------------------------------------------------ gradients
+
+def value_and_grad(metric: Callable, design: Design, names: Sequence[str] = DESIGN_PARAMETERS, *,
+                   mode: str | None = None, **metric_kwargs):
+    """(metric(design), {name: d metric / d name}) for the named design variables.
+
+    ``metric`` is any function ``metric(design, **metric_kwargs)`` returning a scalar (those in
+    ``METRICS`` or your own). ``mode`` overrides the fidelity's mode: ``"reverse"`` (checkpointed
+    adjoint, one backward pass for all parameters) or ``"forward"`` (``diffrax.ForwardMode``,
+    one tangent per parameter). Vmap it over a batch of designs with ``batched_value_and_grad``.
+    """
+    names = tuple(names)
+    check_names(names)
+    fid = metric_kwargs.pop("fidelity", FAST)
+    if mode is not None:
+        fid = fid._replace(mode=mode)
+    values = {n: jnp.asarray(get_value(design, n), dtype=float) for n in names}
+
+    def f(v):
+        return metric(with_params(design, v), fidelity=fid, **metric_kwargs)
+
+    if fid.mode == "forward":
+        def aux(v):
+            y = f(v)
+            return y, y
+        grads, value = jax.jacfwd(aux, has_aux=True)(values)
+        return value, grads
+    return jax.value_and_grad(f)(values)
+
+
+def stack_designs(designs: Sequence[Design]) -> Design:
+    """A batch (leading axis) of designs that share their static options (waveform, springs)."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, dtype=float) for x in xs]), *designs)
+
+
+def unstack_design(batch: Design, i: int) -> Design:
+    return jax.tree.map(lambda x: x[i], batch)
+
+
+def batched_value_and_grad(metric: Callable, designs: Design, names: Sequence[str] = DESIGN_PARAMETERS, *,
+                           mode: str | None = None, **metric_kwargs):
+    """``value_and_grad`` vmapped over a batch of designs (see ``stack_designs``)."""
+    return jax.vmap(lambda d: value_and_grad(metric, d, names, mode=mode, **metric_kwargs))(designs)
+
+
+def safe_log(x, floor: float = 1e-30):
+    """log(max(x, floor)): finite value and gradient for a step that is zero or negative."""
+    return jnp.log(jnp.maximum(x, floor))
+
+
+__all__ = [
+    "DESIGN_PARAMETERS", "DERIVED", "FAST", "TIGHT", "Fidelity", "METRICS", "ParameterError",
+    "at_drive", "batched_value_and_grad", "check_names", "get_value", "linear_fit", "linearity",
+    "mean_speed", "report", "run", "safe_log", "stack_designs", "step_curve", "step_range",
+    "step_resolution", "steady_step", "unstack_design", "value_and_grad", "with_params",
+]
