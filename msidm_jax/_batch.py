@@ -42,7 +42,8 @@ from ._friction import bristle_rate, friction_force, normal_force
 from ._mechanics import damping, drive_force, rest_state, stiffness
 
 __all__ = ["Schedule", "make_schedule", "batch_simulate", "batch_vector_field", "lane_rate",
-           "stack_designs", "BatchResult", "SolverSettings", "lane_constants", "slip_rate"]
+           "stack_designs", "BatchResult", "SolverSettings", "lane_constants", "slip_rate",
+           "stuck_jacobian", "rk4_stable_step"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -53,15 +54,17 @@ __all__ = ["Schedule", "make_schedule", "batch_simulate", "batch_vector_field", 
 class SolverSettings:
     """Fixed-step settings, as multiples of each lane's fastest time scales (dimensionless).
 
-    c_rise: step x omega_mech in the quiet rise (slider stuck; RK4's stability limit on the real
-    axis is 2.78); c_ring: step x omega_slip in the ring-down window after the fall and in the
-    fall, where the slider slips and the LuGre bristle relaxes at sigma0 |v| / g(v). The window
+    c_rise: the quiet rise's step as a fraction of RK4's stability limit for the linearised
+    stuck-slider mechanics (``rk4_stable_step``); omega_mech is that system's spectral radius; c_ring: step x omega_slip in the ring-down window after the fall and in the
+    fall, where the slider slips and the LuGre bristle relaxes at sigma0 |v| / g(v) (stability);
+    c_ring_mech: step x omega_mech there too (accuracy of the stick-slip ring-down). The window
     lasts max(ring_time, ring_decays x the rod mode's decay time 2 mu / C), at most
     ring_fraction of the rise.
     """
 
-    c_ring: float = 3.0
-    c_rise: float = 2.2
+    c_ring: float = 1.5
+    c_ring_mech: float = 0.3
+    c_rise: float = 0.8
     c_fall: float = 1.0
     ring_time: float = 8e-3
     ring_decays: float = 6.0
@@ -88,25 +91,45 @@ class Schedule:
         return self.n_ring + self.n_rise + self.n_fall
 
 
-def _root_magnitude(a, b):
-    """Largest |lambda| of lambda^2 + a lambda + b = 0 (a, b >= 0)."""
-    disc = a * a - 4.0 * b
-    return jnp.where(disc > 0, 0.5 * (a + jnp.sqrt(jnp.maximum(disc, 0.0))), jnp.sqrt(b))
+def stuck_jacobian(design):
+    """(B, 5, 5) Jacobian of (X, V, Y, W, z)' for the stuck slider (|v| -> 0, so z' = v).
 
-
-def lane_rate(design):
-    """omega (1/s): spectral-radius estimate of each lane's linearised mechanics; sets the step.
-
-    The larger of the stuck-slider bristle mode (M l^2 + (sigma1 + sigma2) l + sigma0 = 0) and
-    the rod / counter-mass mode (mu l^2 + C l + K = 0, mu the reduced mass).
+    The linearisation the quiet rise runs in; its eigenvalues set the stable fixed step there.
     """
     mech, fr = design.mechanics, design.friction
     k, _ = stiffness(design)
-    inv_mu = 1.0 / mech.slider_mass + 1.0 / mech.counter_mass
-    bristle = _root_magnitude((fr.bristle_damping + fr.viscous) / mech.slider_mass,
-                              fr.bristle_stiffness / mech.slider_mass)
-    rod = _root_magnitude(damping(design) * inv_mu, k * inv_mu)
-    return jnp.maximum(bristle, rod)
+    c = damping(design)
+    big_m, m = mech.slider_mass, mech.counter_mass
+    k, c, big_m, m, s0, s12 = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (
+        k, c, big_m, m, fr.bristle_stiffness, fr.bristle_damping + fr.viscous)))
+    jac = np.zeros(k.shape + (5, 5))
+    jac[..., 0, 1] = 1.0
+    jac[..., 1, :] = np.stack([-k / big_m, (-c - s12) / big_m, k / big_m, c / big_m, -s0 / big_m], -1)
+    jac[..., 2, 3] = 1.0
+    jac[..., 3, :4] = np.stack([k / m, c / m, -k / m, -c / m], -1)
+    jac[..., 4, 1] = 1.0
+    return jac
+
+
+def _rk4_amplification(z):
+    return np.abs(1.0 + z + z * z / 2.0 + z ** 3 / 6.0 + z ** 4 / 24.0)
+
+
+def rk4_stable_step(jac, iterations=50):
+    """Largest h (per lane) with every eigenvalue's RK4 amplification |R(h lambda)| <= 1."""
+    lam = np.linalg.eigvals(jac)
+    lo = np.zeros(lam.shape[:-1])
+    hi = 3.0 / np.maximum(np.max(np.abs(lam), axis=-1), 1e-300)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        ok = np.all(_rk4_amplification(mid[..., None] * lam) <= 1.0 + 1e-12, axis=-1)
+        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+    return lo
+
+
+def lane_rate(design):
+    """omega (1/s): spectral radius of each lane's stuck-slider Jacobian (``stuck_jacobian``)."""
+    return np.max(np.abs(np.linalg.eigvals(stuck_jacobian(design))), axis=-1)
 
 
 def slip_rate(design):
@@ -123,7 +146,7 @@ def slip_rate(design):
     inv_mu = 1.0 / mech.slider_mass + 1.0 / mech.counter_mass
     speed = swing / k * jnp.sqrt(k * inv_mu) * mech.counter_mass / (mech.slider_mass + mech.counter_mass)
     g_min = jnp.minimum(fr.mu_coulomb, fr.mu_static) * normal_force(design)
-    return jnp.maximum(fr.bristle_stiffness * speed / g_min, lane_rate(design))
+    return np.maximum(np.asarray(fr.bristle_stiffness * speed / g_min), lane_rate(design))
 
 
 def _kink(drive):
@@ -157,9 +180,12 @@ def make_schedule(design, settings: SolverSettings = DEFAULT_SETTINGS) -> Schedu
     period = 1.0 / drive.frequency
     omega = lane_rate(design)
     omega_slip = slip_rate(design)
-    n_ring = np.max(np.asarray(p_ring * period * omega_slip / settings.c_ring))
-    n_rise = np.max(np.asarray((r - p_ring) * period * omega / settings.c_rise))
-    n_fall = np.max(np.asarray((1.0 - r) * period * omega_slip / settings.c_fall))
+    steps_per_s_ring = np.maximum(omega_slip / settings.c_ring, omega / settings.c_ring_mech)
+    steps_per_s_fall = np.maximum(omega_slip / settings.c_fall, omega / settings.c_ring_mech)
+    n_ring = np.max(np.asarray(p_ring * period) * steps_per_s_ring)
+    h_rise = settings.c_rise * rk4_stable_step(stuck_jacobian(design))
+    n_rise = np.max(np.asarray((r - p_ring) * period) / h_rise)
+    n_fall = np.max(np.asarray((1.0 - r) * period) * steps_per_s_fall)
     smooth = bool(np.any(np.asarray(design.friction.smooth_velocity) > 0))
     return Schedule(int(math.ceil(n_ring)), int(math.ceil(n_rise)), int(math.ceil(n_fall)), smooth)
 

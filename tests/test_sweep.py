@@ -35,6 +35,7 @@ def _designs():
         {"rod.length": 0.12}, {"coil.turns": 1500.0}, {"drive.rise_fraction": 0.99},
         {"friction.mu_static": 0.35, "friction.mu_coulomb": 0.2},
         {"drive.current_min": 1.0, "drive.current_max": 3.0, "drive.frequency": 40.0},
+        {"drive.current_max": 3.16, "mechanics.slider_mass": 1.87}, {"mechanics.rod_damping": 5000.0},
     ]
     return [mj.set_params(d, **c) for c in changes], changes
 
@@ -62,8 +63,16 @@ def test_accuracy_bar_on_a_spread_of_designs():
     batch = bt.stack_designs(designs)
     sched = bt.make_schedule(batch)
     res = jax.jit(lambda d: bt.batch_simulate(d, sched, n_cycles))(batch)
-    got = np.asarray(res.steady_step)
     assert np.all(np.asarray(res.status) == 0)
+    got = np.asarray(res.steady_step)
+    # Alone, a design gets the coarsest schedule it allows (a batch takes the finest of its lanes'):
+    # check the most sensitive ones that way too.
+    for i in (0, 3, 5, 12):
+        one = bt.stack_designs([designs[i]])
+        alone = jax.jit(lambda d, s=bt.make_schedule(one): bt.batch_simulate(d, s, n_cycles))(one)
+        assert int(alone.status[0]) == 0
+        err = abs(float(alone.steady_step[0]) - ref[i])
+        assert err <= 0.2 * max(0.01 * abs(ref[i]), 10e-9), (changes[i], err)
     err = np.abs(got - ref)
     bar = np.maximum(0.01 * np.abs(ref), 10e-9)
     worst = int(np.argmax(err / bar))
@@ -151,7 +160,7 @@ cycles = 5
     # lane 1 against its own one-lane run
     d = mj.set_params(mj.preset("paper"), **{"drive.frequency": 50.0})
     sched = bt.make_schedule(cfg.design)
-    own = bt.batch_simulate(bt.broadcast_design(d, 1), sched, 5)
+    own = jax.jit(lambda x: bt.batch_simulate(x, sched, 5))(bt.broadcast_design(d, 1))
     np.testing.assert_allclose(ds.steady_step.values[1], float(own.steady_step[0]), rtol=1e-12)
     np.testing.assert_allclose(ds.mean_velocity.values[1], 50.0 * ds.steady_step.values[1])
 
