@@ -21,6 +21,7 @@ from typing import Callable, NamedTuple, Sequence
 import diffrax
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._params import Design, ParameterError, _split, get_param
 from ._simulate import simulate
@@ -184,7 +185,7 @@ def linear_fit(currents, steps):
 
 
 def linearity_currents(n: int = 5, lo: float = PAPER_CURRENTS[0], hi: float = PAPER_CURRENTS[1]):
-    return tuple(float(x) for x in jnp.linspace(lo, hi, n))
+    return tuple(float(x) for x in np.linspace(lo, hi, n))
 
 
 def linearity(design: Design, currents=None, frequency=None, *, measure: str = "r2",
@@ -212,13 +213,33 @@ METRICS: dict[str, Callable] = {
 }
 
 
+_REPORT_CACHE: dict = {}
+
+
+def as_arrays(design: Design) -> Design:
+    """The design with every leaf a float64 array (one jit trace serves Python-float and array designs)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=float), design)
+
+
+def _report_arrays(design, frequency, grid, fidelity):
+    sims = jax.vmap(lambda i: run(at_drive(design, i, frequency), fidelity))(jnp.asarray(grid))
+    own = run(at_drive(design, None, frequency), fidelity)
+    return sims.steady_step, own.steady_step, jnp.maximum(jnp.max(sims.status), own.status)
+
+
 def report(design: Design, frequency=None, *, currents=PAPER_CURRENTS, n_linearity: int = 5,
            fidelity: Fidelity = TIGHT) -> dict:
-    """Every metric of one design (floats, SI); used for the baseline-vs-optimized tables."""
+    """Every metric of one design (floats, SI); used for the baseline-vs-optimized tables.
+
+    Jitted once per (frequency, currents, fidelity) and reused for every design of that structure.
+    """
     lin = linearity_currents(n_linearity, min(currents), max(currents))
-    grid = tuple(sorted(set(lin) | set(currents) | {float(design.drive.current_max)}))
-    sims = jax.vmap(lambda i: run(at_drive(design, i, frequency), fidelity))(jnp.asarray(grid))
-    steps = dict(zip(grid, [float(s) for s in sims.steady_step]))
+    grid = tuple(sorted(set(lin) | set(currents)))
+    key = (frequency, grid, fidelity)
+    if key not in _REPORT_CACHE:
+        _REPORT_CACHE[key] = jax.jit(lambda d: _report_arrays(d, frequency, grid, fidelity))
+    steps_arr, own, status = _REPORT_CACHE[key](as_arrays(design))
+    steps = dict(zip(grid, [float(s) for s in steps_arr]))
     _, slope, r2, dev = linear_fit(lin, jnp.asarray([steps[i] for i in lin]))
     f = float(design.drive.frequency if frequency is None else frequency)
     i_lo, i_hi, i_own = min(currents), max(currents), float(design.drive.current_max)
@@ -226,13 +247,14 @@ def report(design: Design, frequency=None, *, currents=PAPER_CURRENTS, n_lineari
         "frequency_Hz": f,
         f"step_at_{i_lo:g}A_m": steps[i_lo],
         f"step_at_{i_hi:g}A_m": steps[i_hi],
-        f"step_at_drive_{i_own:g}A_m": steps[i_own],
+        "drive_current_A": i_own,
+        "step_at_drive_current_m": float(own),
         "step_range": steps[i_hi] / steps[i_lo] if steps[i_lo] != 0 else float("inf"),
         "linearity_r2": float(r2),
         "linearity_max_deviation": float(dev),
         "step_slope_m_per_A": float(slope),
         f"speed_at_{i_hi:g}A_m_s": steps[i_hi] * f,
-        "status": int(jnp.max(sims.status)),
+        "status": int(status),
     }
 
 

@@ -251,26 +251,37 @@ def _metric_value(term: Term, design, fidelity):
     raise ValueError(term.metric)
 
 
+def soft_log(x, x0):
+    """log(x) for x > x0, continued linearly (same slope) below: finite value and a gradient that
+    points back to positive x for zero or negative steps (a backward-moving design)."""
+    return jnp.where(x > x0, jnp.log(jnp.maximum(x, x0)), math.log(x0) + (x - x0) / x0)
+
+
 def _objective_term(term: Term, value):
-    log = term.scale == "log"
-    v = ob.safe_log(value) if log else value
-    if term.goal == "minimize":
-        return v
+    if term.scale == "linear":
+        if term.goal == "minimize":
+            return value
+        if term.goal == "maximize":
+            return -value
+        r = (value - term.target) / abs(term.target)
+        return r * r
+    if term.goal == "minimize":  # the magnitude: a backward step is no finer than a forward one
+        return ob.safe_log(jnp.abs(value))
     if term.goal == "maximize":
-        return -v
-    t = math.log(term.target) if log else term.target
-    r = (v - t) if log else (v - t) / abs(t)
+        return -soft_log(value, 1e-15)
+    r = soft_log(value, 1e-3 * term.target) - math.log(term.target)
     return r * r
 
 
 def _penalty(term: Term, value):
     log = term.scale == "log"
-    v = ob.safe_log(value) if log else value
     p = 0.0
     if term.minimum is not None:
+        v = soft_log(value, 1e-2 * term.minimum) if log else value
         lo = math.log(term.minimum) if log else term.minimum
         p = p + jax.nn.relu(lo - v) ** 2
     if term.maximum is not None:
+        v = ob.safe_log(jnp.abs(value)) if log else value
         hi = math.log(term.maximum) if log else term.maximum
         p = p + jax.nn.relu(v - hi) ** 2
     return term.weight * p
@@ -379,13 +390,17 @@ def optimize(problem: Problem, *, log=print) -> Result:
 
 # ------------------------------------------------------------------------------------ verify
 
+_VERIFY_CACHE: dict = {}
+
+
 def verify_terms(problem: Problem, design):
     """Objective and constraint metrics of a design at the verification fidelity (floats)."""
-    fid = problem.verify
-    out = []
-    for term in problem.objectives + problem.constraints:
-        out.append(float(_metric_value(term, design, fid)))
-    return out
+    key = (problem.objectives, problem.constraints, problem.verify)
+    if key not in _VERIFY_CACHE:
+        terms = problem.objectives + problem.constraints
+        _VERIFY_CACHE[key] = jax.jit(lambda d: jnp.stack(
+            [jnp.asarray(_metric_value(t, d, problem.verify), dtype=float) for t in terms]))
+    return [float(x) for x in _VERIFY_CACHE[key](ob.as_arrays(design))]
 
 
 def current_for_step(design, target, *, lo=1e-3, hi=100.0, fidelity=ob.TIGHT, iters=40):
@@ -684,12 +699,14 @@ def _unit(problem, name):
 
 def run_problem(problem: Problem, out_dir: str, *, log=print) -> dict:
     """Optimize, verify at tight tolerance, write parameters, history, plots and metric tables."""
+    quiet = log is None
+    log = log or (lambda *a: None)
     os.makedirs(out_dir, exist_ok=True)
     log(f"{problem.name}: {len(problem.variables)} variables, "
         f"{problem.starts if problem.pareto_weights is None else problem.starts * len(problem.pareto_weights)}"
         f" starts, {problem.steps} Adam steps at fidelity {problem.fidelity.n_cycles} cycles / rtol "
         f"{problem.fidelity.rtol:g}")
-    res = optimize(problem, log=log)
+    res = optimize(problem, log=None if quiet else log)
     base = problem.baseline
     freq = next((t.frequency for t in problem.objectives + problem.constraints if t.frequency is not None), None)
 

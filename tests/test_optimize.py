@@ -1,0 +1,168 @@
+"""Optimizer: feasible-by-construction reparametrization, config validation, CLI end to end."""
+
+import glob
+import json
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from msidm_jax import cli
+from msidm_jax import objectives as ob
+from msidm_jax import optimize as op
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIGS = sorted(glob.glob(os.path.join(ROOT, "configs", "optimize", "*.toml")))
+
+TINY = """
+[problem]
+name = "tiny"
+description = "maximize the step at 4 A over two variables"
+[variables]
+"coil.turns" = [400.0, 2000.0]
+"mechanics.counter_mass" = [0.1, 0.8]
+[[objective]]
+metric = "step"
+current = 4.0
+goal = "maximize"
+[fidelity]
+n_cycles = 2
+[verify]
+n_cycles = 3
+n_transient = 1
+rtol = 1e-10
+[optimizer]
+steps = 3
+starts = 2
+learning_rate = 0.3
+"""
+
+
+def test_shipped_configs_parse():
+    names = [os.path.basename(p) for p in CONFIGS]
+    assert len(names) >= 4 and any(n.startswith("d_") for n in names)
+    for path in CONFIGS:
+        p = op.load_config(path)
+        assert p.variables and p.objectives
+        u0, w = op.start_points(p)
+        assert u0.shape[1] == len(p.variables) and w.shape == (u0.shape[0], len(p.objectives))
+        if p.pareto_weights is not None:
+            assert u0.shape[0] == len(p.pareto_weights) * p.starts
+
+
+@pytest.mark.parametrize("limits", [{}, {"max_total_mass": 1.2, "length": 0.15, "diameter": 0.03}])
+def test_every_u_maps_to_a_feasible_design(limits):
+    path = [p for p in CONFIGS if os.path.basename(p).startswith("a_")][0]
+    p = op.load_config(path)
+    import dataclasses
+
+    p = dataclasses.replace(p, envelope=dataclasses.replace(p.envelope, **limits))
+    u = 4.0 * jax.random.normal(jax.random.PRNGKey(0), (400, len(p.variables)))
+
+    def geometry(uu):
+        d, vals = op.to_design(p, uu)
+        g = op.envelope_usage({n: ob.get_value(d, n) for n in op.CONSTRAINED_ORDER}, p.envelope)
+        return g, vals
+
+    g, vals = jax.jit(jax.vmap(geometry))(u)
+    for name, viol in g.items():
+        assert float(jnp.max(viol)) <= 1e-12 * max(1.0, p.envelope.area), name
+    for v in p.variables:
+        x = np.asarray(vals[v.name])
+        assert np.all(x >= v.lo * (1 - 1e-12)) and np.all(x <= v.hi * (1 + 1e-12)), v.name
+        assert np.all(np.isfinite(x))
+    # Positive masses and stiffness (log-sigmoid of positive bounds).
+    assert np.all(np.asarray(vals["mechanics.counter_mass"]) > 0)
+    assert np.all(np.asarray(vals["mechanics.prestress_stiffness"]) > 0)
+
+
+def test_round_trip_and_baseline_start():
+    p = op.parse_config(__import__("tomllib").loads(TINY), "tiny.toml")
+    u = op.from_design(p, p.baseline)
+    d, vals = op.to_design(p, jnp.asarray(u))
+    assert float(vals["coil.turns"]) == pytest.approx(880.0, rel=1e-9)
+    assert float(vals["mechanics.counter_mass"]) == pytest.approx(0.31, rel=1e-9)
+    u2 = op.from_design(p, d)
+    np.testing.assert_allclose(u2, u, rtol=1e-9)
+
+
+def _bad(tmp_path, text, name="bad.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(op.ConfigError) as exc:
+        op.load_config(str(path))
+    msg = str(exc.value)
+    assert str(path) in msg
+    return msg
+
+
+@pytest.mark.parametrize("edit, key, fragment", [
+    (lambda t: t.replace("[400.0, 2000.0]", "[400.0, 2e7]"), "variables.coil.turns[1]", "allowed range"),
+    (lambda t: t.replace("[400.0, 2000.0]", "[2000.0, 400.0]"), "variables.coil.turns", "below upper bound"),
+    (lambda t: t.replace('"coil.turns"', '"coil.turnz"'), "variables.coil.turnz", "unknown key"),
+    (lambda t: t.replace('goal = "maximize"', 'goal = "maximise"'), "objective[0].goal", "not allowed"),
+    (lambda t: t.replace('metric = "step"', 'metric = "stepp"'), "objective[0].metric", "not allowed"),
+    (lambda t: t.replace("current = 4.0", "current = 12.0"), "objective[0].current", "allowed range [0, 4]"),
+    (lambda t: t.replace("[problem]", '[baseline.set]\n"drive.current_max" = 1.5\n[problem]')
+     + "\n[limits]\namplifier_current = 2.0\n", "objective[0].current", "allowed range [0, 2]"),
+    (lambda t: t.replace("steps = 3", "steps = -3"), "optimizer.steps", "allowed range"),
+    (lambda t: t.replace("starts = 2", "starts = 2.5"), "optimizer.starts", "not an integer"),
+    (lambda t: t + '\n[envelope]\nlength = 0.05\n', "envelope", "infeasible"),
+    (lambda t: t + '\n[envelope]\nlenght = 0.2\n', "envelope.lenght", "unknown key"),
+    (lambda t: t + '\n[typo]\nx = 1\n', "(top level).typo", "unknown key"),
+    (lambda t: t.replace('[problem]', '[baseline]\npreset = "nope"\n[problem]'), "baseline.preset", "unknown preset"),
+    (lambda t: t.replace('[problem]', '[baseline.set]\n"mechanics.slider_mass" = -1.0\n[problem]'),
+     "baseline.set", "outside the allowed range"),
+    (lambda t: t.replace('goal = "maximize"', 'goal = "target"'), "objective[0].target", "missing"),
+    (lambda t: t.replace('[fidelity]\nn_cycles = 2', '[fidelity]\nn_cycles = 1'), "fidelity.n_cycles", "must exceed"),
+    (lambda t: t.replace('metric = "step"', 'metric = "current"'), "objective", "drive.current_max"),
+    (lambda t: t + '\n[[constraint]]\nmetric = "step"\ncurrent = 0.4\n', "constraint[0]", "min and/or max"),
+])
+def test_bad_configs_fail_with_file_key_and_range(tmp_path, edit, key, fragment):
+    msg = _bad(tmp_path, edit(TINY))
+    assert key in msg and fragment in msg, msg
+
+
+def test_not_toml_and_cli_exit_status(tmp_path, capsys):
+    path = tmp_path / "broken.toml"
+    path.write_text("[problem\nname = 1")
+    assert cli.main(["optimize", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "broken.toml" in err and "not valid TOML" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()  # failed before any computation
+
+
+def test_configs_are_data_never_executed(tmp_path):
+    text = TINY.replace('name = "tiny"', 'name = "__import__(\'os\').system(\'touch PWNED\')"')
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    p = op.load_config(str(path))
+    assert p.name.startswith("__import__") and not os.path.exists("PWNED")
+
+
+def test_cli_optimize_end_to_end(tmp_path, capsys):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    out = tmp_path / "out"
+    rc = cli.main(["optimize", str(cfg), "--out", str(out), "--quiet"])
+    assert rc == 0
+    files = set(os.listdir(out))
+    assert {"summary.json", "parameters.csv", "metrics.md", "history.csv", "history.png"} <= files
+    s = json.loads((out / "summary.json").read_text())
+    base, opt = s["baseline"], s["optimized"][0]
+    label = "maximize step at 4 A"
+    # Verified (rtol 1e-10) step improved; maximizing pushes turns and counter mass up.
+    assert opt["terms"][label] > base["terms"][label] > 0
+    assert opt["metrics"]["status"] == 0
+    assert opt["optimizer_terms"][label] == pytest.approx(opt["terms"][label], rel=0.05)
+    rows = (out / "parameters.csv").read_text().splitlines()
+    assert rows[0].startswith("name,baseline,optimized,unit")
+    assert any(r.startswith("coil.turns,880,") for r in rows)
+    hist = (out / "history.csv").read_text().splitlines()
+    assert len(hist) == 1 + 4 * 2  # (steps + 1) iterations x 2 starts
+    md = (out / "metrics.md").read_text()
+    assert "| quantity | baseline | optimized |" in md
+    assert math.isfinite(s["seconds"])
