@@ -43,7 +43,7 @@ from ._mechanics import damping, drive_force, rest_state, stiffness
 
 __all__ = ["Schedule", "make_schedule", "batch_simulate", "batch_vector_field", "lane_rate",
            "stack_designs", "BatchResult", "SolverSettings", "lane_constants", "slip_rate",
-           "stuck_jacobian", "rk4_stable_step"]
+           "stuck_jacobian", "rk4_stable_step", "lane_step_counts"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -173,44 +173,66 @@ def _segment_phases(design, settings):
     return p_ring, r
 
 
-def make_schedule(design, settings: SolverSettings = DEFAULT_SETTINGS) -> Schedule:
-    """Step counts that give every lane of a (batched) design at most its target step."""
+def lane_step_counts(design, settings: SolverSettings = DEFAULT_SETTINGS):
+    """(3, B) int: the steps each lane needs in the ring-down, rise and fall segments (host, numpy)."""
     drive = design.drive
     p_ring, r = _segment_phases(design, settings)
-    period = 1.0 / drive.frequency
+    period = np.asarray(1.0 / drive.frequency)
     omega = lane_rate(design)
     omega_slip = slip_rate(design)
     steps_per_s_ring = np.maximum(omega_slip / settings.c_ring, omega / settings.c_ring_mech)
     steps_per_s_fall = np.maximum(omega_slip / settings.c_fall, omega / settings.c_ring_mech)
-    n_ring = np.max(np.asarray(p_ring * period) * steps_per_s_ring)
+    n_ring = np.asarray(p_ring) * period * steps_per_s_ring
     h_rise = settings.c_rise * rk4_stable_step(stuck_jacobian(design))
-    n_rise = np.max(np.asarray((r - p_ring) * period) / h_rise)
-    n_fall = np.max(np.asarray((1.0 - r) * period) * steps_per_s_fall)
+    n_rise = np.asarray(r - p_ring) * period / h_rise
+    n_fall = np.asarray(1.0 - r) * period * steps_per_s_fall
+    counts = np.ceil(np.stack(np.broadcast_arrays(n_ring, n_rise, n_fall))).astype(np.int64)
+    if _kink(drive) is None:  # one segment
+        counts[1:] = 0
+    return counts.reshape(3, -1)
+
+
+def make_schedule(design, settings: SolverSettings = DEFAULT_SETTINGS, counts=None) -> Schedule:
+    """Step counts that give every lane of a (batched) design at most its target step.
+
+    ``counts``: precomputed ``lane_step_counts``. The schedule is the static capacity of the
+    compiled program; a chunk may run fewer steps (``batch_simulate(..., counts=...)``).
+    """
+    counts = lane_step_counts(design, settings) if counts is None else counts
+    n = np.max(counts, axis=1)
     smooth = bool(np.any(np.asarray(design.friction.smooth_velocity) > 0))
-    return Schedule(int(math.ceil(n_ring)), int(math.ceil(n_rise)), int(math.ceil(n_fall)), smooth)
+    return Schedule(int(n[0]), int(n[1]), int(n[2]), smooth)
 
 
-def _step_phases(design, schedule: Schedule, settings):
-    """(n_steps + 1, B) phases of the step boundaries of one cycle, per lane."""
+def _step_phases(design, schedule: Schedule, settings, counts=None):
+    """(n_steps + 1, B) phases of the step boundaries of one cycle, per lane.
+
+    ``counts`` (3, B) int, possibly traced, at most the schedule's: each lane's own step counts
+    per segment; rows past a lane's total repeat phase 1, so its extra steps have dt = 0 and
+    leave its state exactly unchanged (RK4 with h = 0 is the identity).
+    """
     p_ring, r = _segment_phases(design, settings)
+    if counts is None:
+        counts = jnp.array([schedule.n_ring, schedule.n_rise, schedule.n_fall])[:, None]
+    n1, n2, n3 = (jnp.broadcast_to(counts[i], jnp.shape(r))[None] for i in range(3))
+    pr, rr = p_ring[None], r[None]
+    k = jnp.arange(schedule.n_steps + 1)[:, None]
+    ring = pr * k / jnp.maximum(n1, 1)
+    rise = pr + (rr - pr) * (k - n1) / jnp.maximum(n2, 1)
+    fall = rr + (1.0 - rr) * (k - n1 - n2) / jnp.maximum(n3, 1)
+    # A segment without steps ends where it starts; the first steps are in the first non-empty one.
+    ring_end = jnp.where(n1 > 0, pr, 0.0)
+    rise_end = jnp.where(n2 > 0, rr, ring_end)
+    rise = jnp.where(n1 > 0, rise, ring_end + (rr - ring_end) * k / jnp.maximum(n2, 1))
+    fall = jnp.where(n1 + n2 > 0, fall, rise_end + (1.0 - rise_end) * k / jnp.maximum(n3, 1))
+    phase = jnp.where(k <= n1, ring, jnp.where(k <= n1 + n2, rise, jnp.where(k <= n1 + n2 + n3, fall, 1.0)))
+    return phase
 
-    def seg(a, b, n, last):
-        if n == 0:
-            return []
-        u = jnp.arange(n + (1 if last else 0)) / n
-        return [a[None] + (b - a)[None] * u[:, None]]
 
-    one = jnp.ones_like(r)
-    zero = jnp.zeros_like(r)
-    parts = seg(zero, p_ring, schedule.n_ring, False) + seg(p_ring, r, schedule.n_rise, False) + \
-        seg(r, one, schedule.n_fall, True)
-    return jnp.concatenate(parts, axis=0)
-
-
-def drive_tables(design, schedule: Schedule, settings=DEFAULT_SETTINGS):
+def drive_tables(design, schedule: Schedule, settings=DEFAULT_SETTINGS, counts=None):
     """Per-lane step sizes (n, B) and drive forces at step starts (n + 1, B) and midpoints (n, B)."""
     drive = design.drive
-    phases = _step_phases(design, schedule, settings)
+    phases = _step_phases(design, schedule, settings, counts)
     period = 1.0 / drive.frequency
     t = phases * period[None]
     dt = jnp.diff(t, axis=0)
@@ -263,11 +285,15 @@ def _axpy(y, h, k):
     return tuple(yi + h * ki for yi, ki in zip(y, k))
 
 
-def _integrate(design, dt, f_start, f_mid, n_cycles: int, with_friction: bool, smooth_velocity: bool):
-    """RK4 over n_cycles identical cycles; returns (n_cycles + 1, B) slider X and backward B."""
+def _integrate(design, dt, f_start, f_mid, n_cycles: int, with_friction: bool, smooth_velocity: bool,
+               n_steps=None):
+    """RK4 over n_cycles identical cycles; returns (n_cycles + 1, B) slider X and backward B.
+
+    ``n_steps`` (possibly traced) steps per cycle, at most the tables' length.
+    """
     y0 = tuple(jax.vmap(rest_state, out_axes=1)(design))
     p = lane_constants(design, with_friction)
-    n_steps = dt.shape[0]
+    n_steps = dt.shape[0] if n_steps is None else n_steps
 
     def field(y, f):
         return batch_vector_field(y, f, p, smooth_velocity)
@@ -322,35 +348,46 @@ def _metrics(xs, bs, finite, lane_cycles, frequency, n_cycles, n_transient, n_st
 
 def batch_simulate(design, schedule: Schedule, n_cycles: int, *, lane_cycles=None, n_transient: int = 1,
                    settings: SolverSettings = DEFAULT_SETTINGS, with_friction: bool = True,
-                   mesh=None) -> BatchResult:
+                   mesh=None, counts=None) -> BatchResult:
     """Simulate a batched design (every leaf of shape (B,)) for n_cycles cycles from rest.
 
     Traceable (jit/grad) in ``design`` and ``lane_cycles``; ``schedule``, ``n_cycles`` and the
     options are static. ``lane_cycles`` (B,) int lets lanes stop early (their later cycles are
     computed but masked). With ``mesh`` (a 1-D ``jax.sharding.Mesh`` named 'lanes'), the lanes are
     split over its devices with ``shard_map`` (B must be a multiple of the device count).
+    ``counts`` (3, B) int (traceable): each lane's own step counts per segment
+    (``lane_step_counts``), at most the schedule's. The loop then runs the largest total in the
+    batch, lanes that need fewer steps idle exactly (dt = 0), and a lane's result does not depend
+    on its companions; one compiled program serves all chunks (the sweep runner sorts variants
+    by need so that a chunk's lanes are alike and little is idle).
     """
     if n_cycles <= n_transient:
         raise ValueError(f"n_cycles = {n_cycles} must exceed n_transient = {n_transient}")
     if lane_cycles is None:
         lane_cycles = jnp.full(jnp.shape(design.drive.frequency), n_cycles)
 
-    def run(design, lane_cycles):
-        dt, f_start, f_mid = drive_tables(design, schedule, settings)
+    static = counts is None
+    if static:
+        counts = jnp.broadcast_to(jnp.array([schedule.n_ring, schedule.n_rise, schedule.n_fall])[:, None],
+                                  (3,) + jnp.shape(design.drive.frequency))
+
+    def run(design, lane_cycles, counts):
+        dt, f_start, f_mid = drive_tables(design, schedule, settings, None if static else counts)
+        lane_steps = jnp.sum(counts, axis=0)
+        n_steps = schedule.n_steps if static else jnp.max(lane_steps)
         xs, bs, finite = _integrate(design, dt, f_start, f_mid, n_cycles, with_friction,
-                                       schedule.smooth_velocity)
-        return _metrics(xs, bs, finite, lane_cycles, design.drive.frequency, n_cycles, n_transient,
-                        schedule.n_steps)
+                                    schedule.smooth_velocity, n_steps)
+        return _metrics(xs, bs, finite, lane_cycles, design.drive.frequency, n_cycles, n_transient, lane_steps)
 
     if mesh is None or mesh.size == 1:
-        return run(design, lane_cycles)
+        return run(design, lane_cycles, counts)
     from jax.sharding import PartitionSpec as P
 
     spec = P("lanes")
-    in_specs = (jax.tree.map(lambda _: spec, design), spec)
+    in_specs = (jax.tree.map(lambda _: spec, design), spec, P(None, "lanes"))
     out_specs = jax.tree.map(lambda _: spec, BatchResult(*([0] * 6)))
     return jax.shard_map(run, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)(
-        design, lane_cycles)
+        design, lane_cycles, counts)
 
 
 def lane_mesh(devices=None):

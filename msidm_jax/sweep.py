@@ -32,7 +32,7 @@ from ._params import PARAMETER_NAMES, Design, ParameterError, parameter_specs, p
 __all__ = ["SweepConfig", "SweepConfigError", "load_config", "parse_config", "run_sweep", "SweepEngine",
            "PARAMETER_ALIASES"]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _CHUNK_DELAY = float(os.environ.get("MSIDM_SWEEP_CHUNK_DELAY", "0") or 0)
 
 
@@ -428,27 +428,27 @@ class SweepEngine:
         self.schedule, self.n_cycles, self.chunk, self.mesh = schedule, n_cycles, chunk, mesh
         self.trace_count = 0
 
-        def run(design, lane_cycles):
+        def run(design, lane_cycles, counts):
             self.trace_count += 1
             return batch_simulate(design, schedule, n_cycles, lane_cycles=lane_cycles, n_transient=n_transient,
-                                  settings=settings, mesh=mesh)
+                                  settings=settings, mesh=mesh, counts=counts)
 
         self._fn = jax.jit(run)
 
-    def __call__(self, design, lane_cycles):
+    def __call__(self, design, lane_cycles, counts):
         import jax
 
-        res = self._fn(design, lane_cycles)
+        res = self._fn(design, lane_cycles, np.asarray(counts, dtype=np.int64))
         return {k: np.asarray(v) for k, v in zip(_RESULT_FIELDS, jax.device_get(tuple(
             getattr(res, f) for f in _RESULT_FIELDS)))}
 
 
-def _slice_design(design, i0, i1, size):
-    """Lanes i0:i1 of a batched design, padded to ``size`` by repeating the last lane."""
+def _slice_design(design, idx, size):
+    """Lanes ``idx`` of a batched design, padded to ``size`` by repeating the last lane."""
     import jax
 
     def take(x):
-        part = x[i0:i1]
+        part = x[idx]
         if part.shape[0] < size:
             part = np.concatenate([part, np.repeat(part[-1:], size - part.shape[0], axis=0)])
         return part
@@ -456,11 +456,11 @@ def _slice_design(design, i0, i1, size):
     return jax.tree.map(take, design)
 
 
-def auto_chunk(n_variants, schedule, n_devices, max_bytes=256 * 2**20, max_chunk=4096):
-    """Chunk size: all variants if they fit, else the most whose step tables fit in max_bytes."""
+def auto_chunk(n_variants, schedule, n_devices, max_bytes=256 * 2**20, max_chunk=4096, n_processes=1):
+    """Chunk size: each process's share if it fits, else the most lanes whose step tables fit in max_bytes."""
     per_lane = 8 * (3 * schedule.n_steps + 64)
     cap = max(n_devices, min(max_chunk, max_bytes // per_lane) // n_devices * n_devices)
-    size = min(cap, n_variants)
+    size = min(cap, int(math.ceil(n_variants / n_processes)))
     return int(math.ceil(size / n_devices) * n_devices)
 
 
@@ -638,7 +638,7 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
     """
     import jax
 
-    from ._batch import lane_mesh, make_schedule
+    from ._batch import lane_mesh, lane_step_counts, make_schedule
 
     log = log or (lambda msg: print(msg, file=sys.stderr))
     cfg = config if isinstance(config, SweepConfig) else load_config(config)
@@ -646,8 +646,12 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
     precision = "float64" if jax.config.jax_enable_x64 else "float32"
     devs = jax.local_devices() if devices is None else devices
     mesh = lane_mesh(devs) if len(devs) > 1 else None
-    schedule = make_schedule(cfg.design, cfg.settings)
-    size = chunk or cfg.chunk or auto_chunk(cfg.n_variants, schedule, len(devs))
+    # Lock-step cost: a chunk runs as many steps as its neediest lane (the others idle exactly),
+    # so variants are sorted by need and chunked in that order; one program serves all chunks.
+    counts = lane_step_counts(cfg.design, cfg.settings)
+    order = np.argsort(counts.sum(axis=0), kind="stable")
+    schedule = make_schedule(cfg.design, cfg.settings, counts)
+    size = chunk or cfg.chunk or auto_chunk(cfg.n_variants, schedule, len(devs), n_processes=num_processes)
     size = int(math.ceil(size / len(devs)) * len(devs))
     n_chunks = int(math.ceil(cfg.n_variants / size))
     h = config_hash(cfg, schedule, size, precision)
@@ -683,10 +687,11 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
     try:
         for i in todo:
             i0, i1 = i * size, min((i + 1) * size, cfg.n_variants)
-            design = _slice_design(cfg.design, i0, i1, size)
-            lane_cycles = _slice_design(cfg.cycles, i0, i1, size)
+            idx = order[i0:i1]
+            design = _slice_design(cfg.design, idx, size)
+            lane_cycles = _slice_design(cfg.cycles, idx, size)
             t0 = time.perf_counter()
-            res = engine(design, lane_cycles)
+            res = engine(design, lane_cycles, _slice_design(counts.T, idx, size).T)
             dt = time.perf_counter() - t0
             if computed == 0:
                 t_compile = dt  # the first chunk includes compilation
@@ -710,7 +715,11 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
     parts = [store.load(i) for i in range(n_chunks)]
     if any(p is None for p in parts):
         raise RuntimeError(f"{store.dir}: chunks missing after the run")
-    result = {k: np.concatenate([p[k] for p in parts])[: cfg.n_variants] for k in _RESULT_FIELDS}
+    result = {}
+    for k in _RESULT_FIELDS:
+        sorted_values = np.concatenate([p[k] for p in parts])[: cfg.n_variants]
+        result[k] = np.empty_like(sorted_values)
+        result[k][order] = sorted_values  # back to the configuration's variant order
     ds = build_dataset(cfg, result, schedule, h, precision)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")

@@ -159,8 +159,9 @@ cycles = 5
     assert np.isnan(ds.steps.values[0, 3:]).all() and np.isfinite(ds.steps.values[1]).all()
     # lane 1 against its own one-lane run
     d = mj.set_params(mj.preset("paper"), **{"drive.frequency": 50.0})
-    sched = bt.make_schedule(cfg.design)
-    own = jax.jit(lambda x: bt.batch_simulate(x, sched, 5))(bt.broadcast_design(d, 1))
+    one = bt.broadcast_design(d, 1)
+    sched = bt.make_schedule(one)  # the lane's own step counts: its result ignores its companions
+    own = jax.jit(lambda x: bt.batch_simulate(x, sched, 5))(one)
     np.testing.assert_allclose(ds.steady_step.values[1], float(own.steady_step[0]), rtol=1e-12)
     np.testing.assert_allclose(ds.mean_velocity.values[1], 50.0 * ds.steady_step.values[1])
 
