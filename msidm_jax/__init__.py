@@ -39,5 +39,11 @@ from ._params import set_params as set_params
 from ._simulate import STATUS_MESSAGES as STATUS_MESSAGES
 from ._simulate import Simulation as Simulation
 from ._simulate import simulate as simulate
+from ._batch import SolverSettings as SolverSettings
+from ._batch import batch_simulate as batch_simulate
+from ._batch import make_schedule as make_schedule
+from .sweep import SweepConfigError as SweepConfigError
+from .sweep import load_config as load_sweep_config
+from .sweep import run_sweep as run_sweep
 
 __version__ = "0.1.0"
