@@ -204,12 +204,44 @@ def linearity(design: Design, currents=None, frequency=None, *, measure: str = "
     raise ValueError(f"measure = {measure!r}: use 'r2' or 'max_deviation'")
 
 
+def current_for_step(design: Design, target, frequency=None, *, lo: float = 0.01, hi: float = 4.0,
+                     iters: int = 12, fidelity: Fidelity = FAST):
+    """Peak current (A) at which the steady step reaches ``target`` (m): differentiable.
+
+    Bisection in log-current over [lo, hi] on the design with its gradient stopped (``iters``
+    forward simulations), then one Newton step I = I* - (s(I*) - target) / (ds/dI) whose
+    derivative is the implicit-function theorem's dI*/dp = -(ds/dp) / (ds/dI). If even ``hi`` gives
+    less than the target, the Newton step extrapolates above ``hi`` (and its gradient still points
+    to more gain). Assumes the step grows with current over [lo, hi].
+    """
+    d_c = jax.lax.stop_gradient(design)
+    log_t = math.log(target)
+
+    def short(log_i):
+        return safe_log(steady_step(d_c, jnp.exp(log_i), frequency, fidelity=fidelity)) < log_t
+
+    def bisect(_, bounds):
+        a, b = bounds
+        m = 0.5 * (a + b)
+        below = short(m)
+        return jnp.where(below, m, a), jnp.where(below, b, m)
+
+    a, b = jax.lax.fori_loop(0, iters, bisect, (jnp.asarray(math.log(lo)), jnp.asarray(math.log(hi))))
+    i_star = jax.lax.stop_gradient(jnp.exp(b))
+    fwd = fidelity._replace(mode="forward")
+    s, ds_di = jax.jvp(lambda i: steady_step(d_c, i, frequency, fidelity=fwd), (i_star,), (jnp.ones_like(i_star),))
+    ds_di = jax.lax.stop_gradient(jnp.where(ds_di > 0, ds_di, jnp.inf))
+    s_p = steady_step(design, i_star, frequency, fidelity=fidelity)  # carries ds/dp
+    return i_star - (s_p - jax.lax.stop_gradient(s_p - s) - target) / ds_di
+
+
 METRICS: dict[str, Callable] = {
     "step": steady_step,
     "speed": mean_speed,
     "resolution": step_resolution,
     "range": step_range,
     "linearity": linearity,
+    "current_for_step": current_for_step,
 }
 
 
@@ -310,7 +342,7 @@ def safe_log(x, floor: float = 1e-30):
 
 __all__ = [
     "DESIGN_PARAMETERS", "DERIVED", "FAST", "TIGHT", "Fidelity", "METRICS", "ParameterError",
-    "at_drive", "batched_value_and_grad", "check_names", "get_value", "linear_fit", "linearity",
+    "at_drive", "batched_value_and_grad", "check_names", "current_for_step", "get_value", "linear_fit", "linearity",
     "mean_speed", "report", "run", "safe_log", "stack_designs", "step_curve", "step_range",
     "step_resolution", "steady_step", "unstack_design", "value_and_grad", "with_params",
 ]

@@ -143,6 +143,7 @@ class Term:
     scale: str = "log"          # log | linear
     weight: float = 1.0
     measure: str = "r2"         # linearity only
+    step: float | None = None   # current_for_step only: the step (m) to reach
     minimum: float | None = None
     maximum: float | None = None
     label: str = ""
@@ -168,7 +169,6 @@ class Problem:
     seed: int = 0
     spread: float = 1.0
     pareto_weights: tuple | None = None  # weight of objective 0; objective 1 gets 1 - w
-    target_current_search: bool = True   # for a 'target' step term at the design's current
 
     @property
     def names(self):
@@ -234,7 +234,7 @@ def from_design(problem: Problem, design):
 
 # ------------------------------------------------------------------------------------ loss
 
-def _metric_value(term: Term, design, fidelity):
+def _metric_value(term: Term, design, fidelity, amplifier=4.0):
     if term.metric == "current":
         return design.drive.current_max
     if term.metric == "step":
@@ -248,6 +248,9 @@ def _metric_value(term: Term, design, fidelity):
         return ob.step_range(design, ob.PAPER_CURRENTS, term.frequency, fidelity=fidelity)
     if term.metric == "linearity":
         return ob.linearity(design, None, term.frequency, measure=term.measure, fidelity=fidelity)
+    if term.metric == "current_for_step":
+        return ob.current_for_step(design, term.step, term.frequency, hi=amplifier, fidelity=fidelity,
+                                   iters=12 if fidelity.rtol >= 1e-9 else 30)
     raise ValueError(term.metric)
 
 
@@ -294,11 +297,11 @@ def loss_terms(problem: Problem, u, weights):
     obj_vals, con_vals = [], []
     loss = 0.0
     for k, term in enumerate(problem.objectives):
-        m = _metric_value(term, design, fid)
+        m = _metric_value(term, design, fid, problem.amplifier_current)
         obj_vals.append(m)
         loss = loss + weights[k] * term.weight * _objective_term(term, m)
     for term in problem.constraints:
-        m = _metric_value(term, design, fid)
+        m = _metric_value(term, design, fid, problem.amplifier_current)
         con_vals.append(m)
         loss = loss + _penalty(term, m)
     aux = dict(objectives=jnp.stack(obj_vals), constraints=jnp.stack(con_vals) if con_vals else jnp.zeros((0,)),
@@ -399,24 +402,9 @@ def verify_terms(problem: Problem, design):
     if key not in _VERIFY_CACHE:
         terms = problem.objectives + problem.constraints
         _VERIFY_CACHE[key] = jax.jit(lambda d: jnp.stack(
-            [jnp.asarray(_metric_value(t, d, problem.verify), dtype=float) for t in terms]))
+            [jnp.asarray(_metric_value(t, d, problem.verify, problem.amplifier_current), dtype=float)
+             for t in terms]))
     return [float(x) for x in _VERIFY_CACHE[key](ob.as_arrays(design))]
-
-
-def current_for_step(design, target, *, lo=1e-3, hi=100.0, fidelity=ob.TIGHT, iters=40):
-    """Smallest peak current (A) giving a steady step of ``target`` (bisection; steps grow with current)."""
-    f = jax.jit(lambda i: ob.steady_step(design, i, fidelity=fidelity))
-    if float(f(hi)) < target:
-        return math.inf
-    for _ in range(iters):
-        mid = math.sqrt(lo * hi)
-        if float(f(mid)) >= target:
-            hi = mid
-        else:
-            lo = mid
-        if hi / lo < 1 + 1e-6:
-            break
-    return hi
 
 
 # ------------------------------------------------------------------------------------ config
@@ -424,8 +412,8 @@ def current_for_step(design, target, *, lo=1e-3, hi=100.0, fidelity=ob.TIGHT, it
 TOP_KEYS = {"problem", "baseline", "variables", "envelope", "limits", "objective", "constraint", "fidelity",
             "verify", "optimizer", "pareto"}
 TERM_KEYS = {"metric", "current", "frequency", "goal", "target", "scale", "weight", "measure", "min", "max",
-             "label"}
-METRIC_NAMES = ("step", "speed", "resolution", "range", "linearity", "current")
+             "label", "step"}
+METRIC_NAMES = ("step", "speed", "resolution", "range", "linearity", "current", "current_for_step")
 
 
 def _err(path, key, msg):
@@ -502,6 +490,14 @@ def _term(path, key, table, amp, *, constraint):
     kw["scale"] = _choice(path, f"{key}.scale", table.get("scale", "linear" if metric == "linearity" else "log"),
                           ("log", "linear"))
     kw["weight"] = _num(path, f"{key}.weight", table.get("weight", 100.0 if constraint else 1.0), 0.0, 1e12)
+    if metric == "current_for_step":
+        if "step" not in table:
+            raise _err(path, f"{key}.step", "missing: the step (m) whose current is the metric")
+        kw["step"] = _num(path, f"{key}.step", table["step"], 0.0, 1.0, lo_open=True)
+        if "current" in table:
+            raise _err(path, f"{key}.current", "not used with metric 'current_for_step' (the current is the metric)")
+    elif "step" in table:
+        raise _err(path, f"{key}.step", "only used with metric = 'current_for_step'")
     if "measure" in table:
         kw["measure"] = _choice(path, f"{key}.measure", table["measure"], ("r2", "max_deviation"))
     if constraint:
@@ -670,6 +666,8 @@ def term_label(t: Term):
     if t.frequency is not None:
         at.append(f"{t.frequency:g} Hz")
     s = t.metric + (f" at {', '.join(at)}" if at else "")
+    if t.metric == "current_for_step":
+        s = f"current (A) for a {t.step:g} m step" + (f" at {', '.join(at)}" if at else "")
     if t.goal == "constraint":
         if t.minimum is not None:
             s += f" >= {t.minimum:g}"
@@ -732,17 +730,7 @@ def run_problem(problem: Problem, out_dir: str, *, log=print) -> dict:
         reports.append(ob.report(d, freq, fidelity=problem.verify))
         terms_v.append(verify_terms(problem, d))
 
-    # Exact current for a target step (problem b), by bisection at the verification fidelity.
     extra = {}
-    target_terms = [t for t in problem.objectives + problem.constraints
-                    if t.metric == "step" and t.goal == "target" and t.current is None]
-    if target_terms and problem.target_current_search:
-        tgt = target_terms[0].target
-        extra["current_for_target_baseline_A"] = current_for_step(base, tgt, hi=problem.amplifier_current * 25,
-                                                                  fidelity=problem.verify)
-        extra["current_for_target_optimized_A"] = current_for_step(designs[0], tgt, hi=problem.amplifier_current * 25,
-                                                                   fidelity=problem.verify)
-
     labels = [term_label(t) for t in problem.objectives + problem.constraints]
     best = 0
     summary = {
@@ -836,9 +824,6 @@ def _write_metrics(problem, summary, path):
     if problem.constraints:
         lines.append("| constraints met (verified) | | " + " | ".join(_fmt(all(o["constraints_met"])) for o in opts)
                      + " |")
-    for k in ("current_for_target_baseline_A", "current_for_target_optimized_A"):
-        if k in summary:
-            lines.append(f"| {k} (bisection, verified) | | {_fmt(summary[k])} |")
     with open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")
 

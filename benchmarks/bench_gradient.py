@@ -1,0 +1,87 @@
+"""Cost of one batched gradient (all design parameters) relative to one batched forward simulation.
+
+    python benchmarks/bench_gradient.py [--batch 4] [--repeats 7] [--cycles 3]
+
+Both sides compute the same objective, the steady step of a batch of designs (vmap) at the
+optimizer's fidelity (3 cycles, 1 sample per cycle, rtol 1e-8), jitted and compiled before timing.
+The gradient is with respect to all of objectives.DESIGN_PARAMETERS (17 parameters), by reverse
+mode (diffrax.RecursiveCheckpointAdjoint, default and explicit checkpoint counts) and by forward
+mode (diffrax.ForwardMode + jax.jacfwd). Timings are interleaved (forward, then each gradient, in
+every repeat) and the medians reported, so a noisy shared machine affects all sides alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import msidm_jax as mj  # noqa: E402
+from msidm_jax import objectives as ob  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--cycles", type=int, default=3)
+    ap.add_argument("--checkpoints", type=int, nargs="*", default=[4096])
+    args = ap.parse_args(argv)
+
+    base = mj.preset("paper")
+    designs = ob.stack_designs([
+        ob.with_params(base, {"mechanics.slider_mass": 1.33 * (1 + 0.05 * k), "coil.turns": 880.0 * (1 + 0.03 * k)})
+        for k in range(args.batch)])
+    fid = ob.Fidelity(n_cycles=args.cycles)
+    names = ob.DESIGN_PARAMETERS
+
+    fns = {"forward simulation": jax.jit(jax.vmap(lambda d: ob.steady_step(d, fidelity=fid)))}
+    variants = [("reverse, checkpoints=default", fid._replace(mode="reverse"))]
+    variants += [(f"reverse, checkpoints={c}", fid._replace(mode="reverse", checkpoints=c)) for c in args.checkpoints]
+    variants += [("forward mode (jacfwd)", fid._replace(mode="forward"))]
+    for label, f in variants:
+        fns[f"gradient: {label}"] = jax.jit(lambda d, f=f: ob.batched_value_and_grad(ob.steady_step, d, names, fidelity=f))
+
+    compile_s, times = {}, {k: [] for k in fns}
+    for k, f in fns.items():
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(designs))
+        compile_s[k] = time.perf_counter() - t0
+    for _ in range(args.repeats):
+        for k, f in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(designs))
+            times[k].append(time.perf_counter() - t0)
+
+    t_fwd = float(np.median(times["forward simulation"]))
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} "
+          f"({jax.default_backend()}); batch {args.batch} designs, {args.cycles} cycles, {len(names)} parameters, "
+          f"median of {args.repeats}")
+    print(f"{'':40s} {'median s':>10s} {'ratio':>7s} {'compile s':>10s}")
+    best = None
+    for k in fns:
+        t = float(np.median(times[k]))
+        r = t / t_fwd
+        print(f"{k:40s} {t:10.4f} {r:7.2f} {compile_s[k]:10.1f}")
+        if k.startswith("gradient") and (best is None or r < best[1]):
+            best = (k, r)
+    ref = fns["forward simulation"](designs)
+    for k, f in fns.items():
+        if k.startswith("gradient"):
+            v, g = f(designs)
+            np.testing.assert_allclose(np.asarray(v), np.asarray(ref), rtol=1e-5)  # same solve; jvp/vjp round differently
+            assert all(np.all(np.isfinite(np.asarray(x))) for x in g.values())
+
+    print(f"RATIO gradient/forward = {best[1]:.2f}x ({best[0].removeprefix('gradient: ')}); target <= 5x")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
