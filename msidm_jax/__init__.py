@@ -45,5 +45,21 @@ from ._batch import make_schedule as make_schedule
 from .sweep import SweepConfigError as SweepConfigError
 from .sweep import load_config as load_sweep_config
 from .sweep import run_sweep as run_sweep
+from . import objectives as objectives
+from .objectives import Fidelity as Fidelity
+from .objectives import batched_value_and_grad as batched_value_and_grad
+from .objectives import current_for_step as current_for_step
+from .objectives import linearity as linearity
+from .objectives import mean_speed as mean_speed
+from .objectives import stack_designs as stack_designs
+from .objectives import steady_step as steady_step
+from .objectives import step_range as step_range
+from .objectives import step_resolution as step_resolution
+from .objectives import value_and_grad as value_and_grad
+from . import optimize as optimize
+from .optimize import ConfigError as OptimizeConfigError
+from .optimize import Envelope as Envelope
+from .optimize import load_config as load_optimize_config
+from .optimize import run_problem as run_optimization
 
 __version__ = "0.1.0"
