@@ -97,6 +97,25 @@ def main():
         print(f"  engine {n:5d} variants: {t:.3f} s (median of {args.repeats}), compile {t_compile:.2f} s, "
               f"{sched.n_steps} steps/cycle", flush=True)
 
+    # Sharding gain, same process: the largest size on one device (no mesh) against all devices.
+    shard_note = ""
+    if mesh is not None:
+        n = max(args.sizes)
+        design = jax.tree.map(lambda x: x[:n], designs_all)
+        sched = bt.make_schedule(design)
+        single = jax.jit(lambda d, s=sched: bt.batch_simulate(d, s, n_cyc)).lower(design).compile()
+        t1 = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(single(design))
+            t1.append(time.perf_counter() - t0)
+        t1 = statistics.median(t1)
+        tn = [r for r in rows if r["n"] == n][0]["t"]
+        shard_note = (f"sharding, same process, {n} variants: 1 device {t1:.3f} s "
+                      f"({t1 / (n * n_cyc * sched.n_steps) * 1e9:.0f} ns per trajectory-step), {mesh.size} devices "
+                      f"{tn:.3f} s: {t1 / tn:.2f}x")
+        print("  " + shard_note, flush=True)
+
     # The sweep runner's way: variants sorted by their own step needs, chunks of --chunk lanes,
     # each lane running its own step counts inside one compiled program (lanes idle exactly).
     nmax = max(args.sizes)
@@ -182,6 +201,8 @@ def main():
           f"({t_chunked / (counts.sum() * n_cyc) * 1e9:.0f} ns per lane-step needed; lanes busy {busy:.1%} of the "
           f"steps run, {counts.sum(0).mean():.0f} steps/cycle needed on average vs {cap.n_steps} for the neediest), "
           f"compile {t_ccompile:.2f} s; {scipy_per_vc * nmax * n_cyc / t_chunked:.0f}x the scipy loop")
+    if shard_note:
+        print(shard_note)
     print(f"scipy solve_ivp LSODA loop: {ns_} variants x {n_cyc} cycles in {t_scipy:.2f} s = "
           f"{1 / scipy_per_vc:.2f} variant-cycles/s (extrapolated linearly: the loop is sequential)")
     print(f"vmap of adaptive diffeqsolve (Tsit5, rtol 1e-8), {nv} variants: {t_vmap:.2f} s = "

@@ -593,7 +593,9 @@ def build_dataset(cfg: SweepConfig, result: dict, schedule, chunk_hash: str, pre
         "title": f"msidm sweep {cfg.name}",
         "config_file": os.path.basename(cfg.path),
         "config_toml": cfg.source,
-        "config_normalized": json.dumps(cfg.normalized(), sort_keys=True),
+        # the variants' values are the coordinates; the hash covers them
+        "config_normalized": json.dumps({k: v for k, v in cfg.normalized().items() if k not in ("values", "cycles")},
+                                        sort_keys=True),
         "config_hash": chunk_hash,
         "preset": cfg.preset,
         "sweep_kind": cfg.kind,
@@ -656,7 +658,7 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
     n_chunks = int(math.ceil(cfg.n_variants / size))
     h = config_hash(cfg, schedule, size, precision)
 
-    if process_id == 0 and not fresh and out.exists():
+    if not fresh and out.exists():
         try:
             import xarray as xr
 
