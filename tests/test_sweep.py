@@ -251,3 +251,13 @@ def test_killed_sweep_resumes_to_an_identical_file(tmp_path, sig):
     ref_cfg = sw.parse_config(GRID, str(cfg))
     sw.run_sweep(ref_cfg, ref, chunk=1, progress=False, log=lambda m: None)
     assert out.read_bytes() == ref.read_bytes()
+
+
+def test_progress_bar_on_request_and_quiet_in_ci(tmp_path, capsys, monkeypatch):
+    cfg = sw.parse_config(GRID, str(tmp_path / "p.toml"))
+    monkeypatch.setenv("CI", "1")
+    sw.run_sweep(cfg, tmp_path / "quiet.nc", chunk=3, log=lambda m: None)  # progress=None: automatic
+    assert "variant" not in capsys.readouterr().err
+    sw.run_sweep(cfg, tmp_path / "bar.nc", chunk=3, progress=True, log=lambda m: None)
+    err = capsys.readouterr().err
+    assert "6/6" in err and "variant" in err
