@@ -36,9 +36,9 @@ def _step(d, fidelity=GRAD_FID):
     return ob.steady_step(d, fidelity=fidelity)  # at the design's own current and frequency
 
 
-@pytest.fixture(scope="module")
-def fd_check():
-    """AD (batched reverse mode) and FD gradients of the steady step for all designs and names."""
+def compute_fd_rows():
+    """AD (batched reverse mode) and FD gradients of the steady step for all designs and names:
+    rows (design index, name, AD, FD, step). docs/optimization.md prints this table."""
     batch = ob.stack_designs(DESIGNS)
     values, grads = jax.jit(lambda b: ob.batched_value_and_grad(_step, b, FD_NAMES))(batch)
     # Central differences; one-sided second-order differences at a lower bound (mu_m = 1).
@@ -58,6 +58,11 @@ def fd_check():
         fd = (-3 * float(values[k]) + 4 * f1 - f2) / (2 * h) if at_bound else (f1 - f2) / (2 * h)
         rows.append((k, name, float(grads[name][k]), fd, float(values[k])))
     return rows
+
+
+@pytest.fixture(scope="module")
+def fd_check():
+    return compute_fd_rows()
 
 
 def test_designs_are_different_and_move():
