@@ -32,7 +32,7 @@ import numpy as np
 import optax
 
 from . import objectives as ob
-from ._params import PARAMETER_NAMES, ParameterError, parameter_specs, preset, set_params
+from ._params import PARAMETER_NAMES, ParameterError, parameter_specs, preset
 
 
 class ConfigError(ValueError):
