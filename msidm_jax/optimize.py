@@ -168,6 +168,7 @@ class Problem:
     starts: int = 4
     seed: int = 0
     spread: float = 1.0
+    clip: float = 5.0                    # per-start gradient-norm clip before Adam (0: off)
     pareto_weights: tuple | None = None  # weight of objective 0; objective 1 gets 1 - w
 
     @property
@@ -361,9 +362,15 @@ def optimize(problem: Problem, *, log=print) -> Result:
         (loss, aux), g = vg(u, weights)
         ok = jnp.isfinite(loss)
         g = jnp.where(ok[:, None] & jnp.isfinite(g), g, 0.0)
+        g_raw = g
+        if problem.clip > 0:
+            # Per start: a penalty's huge early gradient would otherwise sit in Adam's momentum for
+            # tens of steps and carry the start far past the optimum (seen in problem a).
+            norm = jnp.linalg.norm(g, axis=1, keepdims=True)
+            g = g * jnp.minimum(1.0, problem.clip / jnp.maximum(norm, 1e-300))
         updates, state = opt.update(g, state, u)
         u_new = jnp.where(ok[:, None], u + updates, u)
-        return u_new, state, loss, aux, g
+        return u_new, state, loss, aux, g_raw
 
     hist = {"loss": [], "objectives": [], "constraints": [], "values": [], "grad_norm": []}
     best_u, best_loss = np.array(u), np.full(u.shape[0], np.inf)
@@ -619,7 +626,7 @@ def parse_config(data: dict, path: str = "<config>") -> Problem:
     verify = _fidelity(path, "verify", data.get("verify", {}), ob.TIGHT)
 
     opt_t = _table(path, "optimizer", data.get("optimizer", {}),
-                   {"steps", "learning_rate", "schedule", "warmup", "starts", "seed", "spread"})
+                   {"steps", "learning_rate", "schedule", "warmup", "starts", "seed", "spread", "clip"})
     kw = dict(
         steps=_num(path, "optimizer.steps", opt_t.get("steps", 60), 0, 100000, integer=True),
         learning_rate=_num(path, "optimizer.learning_rate", opt_t.get("learning_rate", 0.1), 0.0, 100.0,
@@ -630,6 +637,7 @@ def parse_config(data: dict, path: str = "<config>") -> Problem:
         starts=_num(path, "optimizer.starts", opt_t.get("starts", 4), 1, 1024, integer=True),
         seed=_num(path, "optimizer.seed", opt_t.get("seed", 0), 0, 2**31, integer=True),
         spread=_num(path, "optimizer.spread", opt_t.get("spread", 1.0), 0.0, 100.0),
+        clip=_num(path, "optimizer.clip", opt_t.get("clip", 5.0), 0.0, 1e12),
     )
     pareto = None
     if "pareto" in data:
@@ -738,7 +746,7 @@ def run_problem(problem: Problem, out_dir: str, *, log=print) -> dict:
         "fidelity": problem.fidelity._asdict(), "verify": problem.verify._asdict(),
         "envelope": dataclasses.asdict(problem.envelope), "amplifier_current_A": problem.amplifier_current,
         "optimizer": dict(steps=problem.steps, learning_rate=problem.learning_rate, schedule=problem.schedule,
-                          starts=int(B), seed=problem.seed),
+                          starts=int(B), seed=problem.seed, clip=problem.clip),
         "seconds": res.seconds, "compile_seconds": res.compile_seconds,
         "baseline": {"parameters": _design_row(problem, base), "metrics": base_report,
                      "terms": dict(zip(labels, base_terms)),
