@@ -374,6 +374,7 @@ def optimize(problem: Problem, *, log=print) -> Result:
 
     hist = {"loss": [], "objectives": [], "constraints": [], "values": [], "grad_norm": []}
     best_u, best_loss = np.array(u), np.full(u.shape[0], np.inf)
+    feas_u, feas_loss = np.array(u), np.full(u.shape[0], np.inf)  # best iterate meeting the constraints
     t0 = time.perf_counter()
     compile_s = 0.0
     for it in range(problem.steps + 1):
@@ -385,6 +386,16 @@ def optimize(problem: Problem, *, log=print) -> Result:
         better = np.isfinite(loss) & (loss < best_loss)
         best_loss = np.where(better, loss, best_loss)
         best_u[better] = u_prev[better]
+        cons = np.asarray(aux["constraints"])
+        feas = np.isfinite(loss)
+        for j, t in enumerate(problem.constraints):
+            if t.minimum is not None:
+                feas &= cons[:, j] >= t.minimum
+            if t.maximum is not None:
+                feas &= cons[:, j] <= t.maximum
+        fbetter = feas & (loss < feas_loss)
+        feas_loss = np.where(fbetter, loss, feas_loss)
+        feas_u[fbetter] = u_prev[fbetter]
         hist["loss"].append(loss)
         hist["objectives"].append(np.asarray(aux["objectives"]))
         hist["constraints"].append(np.asarray(aux["constraints"]))
@@ -394,6 +405,10 @@ def optimize(problem: Problem, *, log=print) -> Result:
             log(f"  iter {it:4d}  loss " + " ".join(f"{x: .4g}" for x in loss)
                 + f"   ({time.perf_counter() - t0:.1f} s)")
     hist = {k: np.stack(v) for k, v in hist.items()}
+    # Prefer each start's best iterate that meets the metric constraints (at the fast fidelity).
+    found = np.isfinite(feas_loss)
+    best_u[found] = feas_u[found]
+    best_loss = np.where(found, feas_loss, best_loss)
     return Result(problem, np.asarray(u), best_u, best_loss, np.asarray(weights), hist,
                   time.perf_counter() - t0, compile_s)
 
@@ -764,8 +779,8 @@ def run_problem(problem: Problem, out_dir: str, *, log=print) -> dict:
             "start": int(i), "weights": [float(x) for x in res.weights[i]],
             "optimizer_loss": float(res.best_loss[i]),
             "optimizer_terms": dict(zip(labels, [float(x) for x in np.concatenate(
-                [res.history["objectives"][np.argmin(res.history["loss"][:, i]), i],
-                 res.history["constraints"][np.argmin(res.history["loss"][:, i]), i]])])),
+                [res.history["objectives"][_iteration(res, i), i],
+                 res.history["constraints"][_iteration(res, i), i]])])),
             "parameters": _design_row(problem, d), "metrics": reports[k],
             "terms": dict(zip(labels, terms_v[k])), "constraints_met": cons_ok,
             "envelope": {kk: float(v) for kk, v in envelope_usage(
@@ -781,6 +796,11 @@ def run_problem(problem: Problem, out_dir: str, *, log=print) -> dict:
         _write_pareto(problem, summary, out_dir)
     log(open(os.path.join(out_dir, "metrics.md")).read())
     return summary
+
+
+def _iteration(res, i):
+    """The history row of start i's chosen iterate (its loss equals best_loss)."""
+    return int(np.argmin(np.abs(res.history["loss"][:, i] - res.best_loss[i])))
 
 
 def _write_parameters(problem, base, design, path):
