@@ -32,7 +32,7 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--cycles", type=int, default=3)
-    ap.add_argument("--checkpoints", type=int, nargs="*", default=[4096])
+    ap.add_argument("--checkpoints", type=int, nargs="*", default=[4096, 8192])
     args = ap.parse_args(argv)
 
     base = mj.preset("paper")
@@ -43,7 +43,7 @@ def main(argv=None):
     names = ob.DESIGN_PARAMETERS
 
     fns = {"forward simulation": jax.jit(jax.vmap(lambda d: ob.steady_step(d, fidelity=fid)))}
-    variants = [("reverse, checkpoints=default", fid._replace(mode="reverse"))]
+    variants = [("reverse, checkpoints=default", fid._replace(mode="reverse", checkpoints=None))]
     variants += [(f"reverse, checkpoints={c}", fid._replace(mode="reverse", checkpoints=c)) for c in args.checkpoints]
     variants += [("forward mode (jacfwd)", fid._replace(mode="forward"))]
     for label, f in variants:

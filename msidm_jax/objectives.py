@@ -74,7 +74,10 @@ class Fidelity(NamedTuple):
     atol: float = 1e-12
     solver: str = "tsit5"
     mode: str = "reverse"  # "reverse" (RecursiveCheckpointAdjoint) or "forward" (diffrax.ForwardMode)
-    checkpoints: int | None = None  # reverse mode: stored steps (None: diffrax's default for max_steps)
+    # Reverse mode: solver steps stored for the backward pass. 8192 holds every step of a 3-cycle
+    # solve (~1000-1600 steps per cycle), so nothing is recomputed: 4.2x the forward cost against
+    # 6.1x with diffrax's default (benchmarks/bench_gradient.py). None: diffrax's default.
+    checkpoints: int | None = 8192
 
 
 FAST = Fidelity()
