@@ -22,6 +22,7 @@ from ._magnetics import magnetization as magnetization
 from ._magnetics import relative_permeability as relative_permeability
 from ._magnetics import rod_field as rod_field
 from ._mechanics import vector_field as vector_field
+from ._params import ALIASES as ALIASES
 from ._params import PARAMETER_NAMES as PARAMETER_NAMES
 from ._params import PRESETS as PRESETS
 from ._params import Coil as Coil
@@ -51,7 +52,7 @@ from .objectives import batched_value_and_grad as batched_value_and_grad
 from .objectives import current_for_step as current_for_step
 from .objectives import linearity as linearity
 from .objectives import mean_speed as mean_speed
-from .objectives import stack_designs as stack_designs
+from ._params import stack_designs as stack_designs
 from .objectives import steady_step as steady_step
 from .objectives import step_range as step_range
 from .objectives import step_resolution as step_resolution

@@ -40,6 +40,7 @@ import numpy as np
 from ._drive import current
 from ._friction import bristle_rate, friction_force, normal_force
 from ._mechanics import damping, drive_force, rest_state, stiffness
+from ._params import stack_designs
 
 __all__ = ["Schedule", "make_schedule", "batch_simulate", "batch_vector_field", "lane_rate",
            "stack_designs", "BatchResult", "SolverSettings", "lane_constants", "slip_rate",
@@ -394,11 +395,6 @@ def lane_mesh(devices=None):
     """A 1-D mesh named 'lanes' over the given (default: all local) devices."""
     devices = jax.local_devices() if devices is None else devices
     return jax.sharding.Mesh(np.array(devices), ("lanes",))
-
-
-def stack_designs(designs):
-    """Stack a list of designs (identical static fields) into one batched design."""
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, dtype=float) for x in xs]), *designs)
 
 
 def broadcast_design(design, n):

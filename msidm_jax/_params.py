@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -235,7 +236,29 @@ def parameter_specs():
 PARAMETER_NAMES = tuple(name for name, _ in parameter_specs())
 
 
+class Alias(NamedTuple):
+    """A derived parameter: read from, and set through, a stored one."""
+
+    target: str
+    unit: str
+    lo: float
+    hi: float
+    doc: str
+    get: Callable       # design -> value
+    to_target: Callable  # value -> stored value (works on floats, arrays and tracers)
+
+
+# rod.diameter's upper bound is the diameter of rod.area's upper bound (1 m^2).
+ALIASES = {
+    "rod.diameter": Alias(
+        "rod.area", "m", 0.0, 2.0 / math.sqrt(math.pi), "rod diameter d (sets rod.area = pi d^2 / 4)",
+        lambda design: 2.0 * (design.rod.area / math.pi) ** 0.5, lambda d: math.pi * d * d / 4.0),
+}
+
+
 def get_param(design: Design, name: str):
+    if name in ALIASES:
+        return ALIASES[name].get(design)
     group, field = _split(name)
     return getattr(getattr(design, group), field)
 
@@ -244,11 +267,18 @@ def set_params(design: Design, **values) -> Design:
     """Return a new, validated design with parameters replaced by dotted name.
 
     Keyword names use ``__`` for the dot when given as keywords; a dict of dotted names can be
-    passed with ``set_params(design, **{"mechanics.slider_mass": 1.0})``.
+    passed with ``set_params(design, **{"mechanics.slider_mass": 1.0})``. Aliases
+    (``rod.diameter``) set their stored parameter. Works on traced values (jit/vmap/grad).
     """
     updates: dict[str, dict[str, Any]] = {}
     for name, value in values.items():
         name = name.replace("__", ".")
+        if name in ALIASES:
+            alias = ALIASES[name]
+            _check_value(name, value, alias.lo, alias.hi, True, False, alias.unit)
+            if alias.target in values:
+                raise ParameterError(f"give {name} or {alias.target}, not both")
+            name, value = alias.target, alias.to_target(value)
         group, field = _split(name)
         updates.setdefault(group, {})[field] = value
     groups = {}
@@ -263,7 +293,7 @@ def _split(name: str):
     cls = GROUPS.get(group)
     names = [f.name for f in dataclasses.fields(cls)] if cls else []
     if cls is None or field not in names:
-        close = [n for n in PARAMETER_NAMES if n.endswith("." + field) or n.startswith(group + ".")]
+        close = [n for n in (*PARAMETER_NAMES, *ALIASES) if n.endswith("." + field) or n.startswith(group + ".")]
         hint = f"; did you mean {', '.join(close[:4])}?" if close else "; `msidm params` lists them"
         raise ParameterError(f"unknown parameter {name!r}{hint}")
     return group, field
@@ -279,6 +309,11 @@ def parameter_table(design: Design):
             name=name, value=float(np.asarray(value)), unit=f.metadata["unit"],
             range=_range_text(lo, hi, lo_open, hi_open), lo=lo, hi=hi,
             source=f.metadata["source"], description=f.metadata["doc"]))
+    for name, alias in ALIASES.items():
+        rows.append(dict(
+            name=name, value=float(np.asarray(alias.get(design))), unit=alias.unit,
+            range=_range_text(alias.lo, alias.hi, True, False), lo=alias.lo, hi=alias.hi,
+            source=f"derived: sets {alias.target}", description=alias.doc))
     return rows
 
 
@@ -305,10 +340,15 @@ def preset(name: str = "paper") -> Design:
         raise ParameterError(f"unknown preset {name!r}; available: {', '.join(PRESETS)}") from None
 
 
+def stack_designs(designs) -> Design:
+    """A batch of designs sharing their static options: every leaf stacked along a new leading axis."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, dtype=float) for x in xs]), *designs)
+
+
 def rod_stiffness(design: Design):
     """K_r = E A_r / l_r (eq. 10)."""
     return design.material.youngs_modulus * design.rod.area / design.rod.length
 
 
 def rod_diameter(design: Design):
-    return 2.0 * (design.rod.area / math.pi) ** 0.5
+    return ALIASES["rod.diameter"].get(design)

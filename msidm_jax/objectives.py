@@ -23,17 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import Design, ParameterError, _split, get_param
+from ._params import ALIASES, Design, ParameterError, _split, get_param, set_params, stack_designs
 from ._simulate import simulate
 
-# Derived design variables: name -> (getter, setter returning {dotted name: value}, unit).
-DERIVED = {
-    "rod.diameter": (
-        lambda d: 2.0 * jnp.sqrt(d.rod.area / math.pi),
-        lambda v: {"rod.area": math.pi * v * v / 4.0},
-        "m",
-    ),
-}
 
 # The design parameters issue 4 names (plus the magnetic return path and the drive), used as the
 # default set for gradient checks and the benchmark.
@@ -93,33 +85,19 @@ def _adjoint(mode, checkpoints=None):
 
 
 def check_names(names: Sequence[str]):
-    """Raise ParameterError for an unknown design-variable name."""
+    """Raise ParameterError for an unknown design-variable name (aliases such as rod.diameter count)."""
     for name in names:
-        if name not in DERIVED:
+        if name not in ALIASES:
             _split(name)
 
 
-def get_value(design: Design, name: str):
-    """A design variable by dotted name (a parameter or a derived one such as rod.diameter)."""
-    if name in DERIVED:
-        return DERIVED[name][0](design)
-    return get_param(design, name)
+# A design variable by dotted name, a stored parameter or an alias (``_params.ALIASES``).
+get_value = get_param
 
 
 def with_params(design: Design, values: dict) -> Design:
-    """``design`` with variables replaced by dotted name; works on traced values (jit/vmap/grad)."""
-    flat = {}
-    for name, value in values.items():
-        if name in DERIVED:
-            flat.update(DERIVED[name][1](value))
-        else:
-            flat[name] = value
-    groups: dict = {}
-    for name, value in flat.items():
-        group, field = _split(name)
-        groups.setdefault(group, {})[field] = value
-    return dataclasses.replace(
-        design, **{g: dataclasses.replace(getattr(design, g), **f) for g, f in groups.items()})
+    """``design`` with variables replaced by dotted name (``set_params`` with a dict)."""
+    return set_params(design, **values)
 
 
 def at_drive(design: Design, current=None, frequency=None) -> Design:
@@ -323,11 +301,6 @@ def value_and_grad(metric: Callable, design: Design, names: Sequence[str] = DESI
     return jax.value_and_grad(f)(values)
 
 
-def stack_designs(designs: Sequence[Design]) -> Design:
-    """A batch (leading axis) of designs that share their static options (waveform, springs)."""
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, dtype=float) for x in xs]), *designs)
-
-
 def unstack_design(batch: Design, i: int) -> Design:
     return jax.tree.map(lambda x: x[i], batch)
 
@@ -344,7 +317,7 @@ def safe_log(x, floor: float = 1e-30):
 
 
 __all__ = [
-    "DESIGN_PARAMETERS", "DERIVED", "FAST", "TIGHT", "Fidelity", "METRICS", "ParameterError",
+    "DESIGN_PARAMETERS", "FAST", "TIGHT", "Fidelity", "METRICS", "ParameterError",
     "at_drive", "batched_value_and_grad", "check_names", "current_for_step", "get_value", "linear_fit", "linearity",
     "mean_speed", "report", "run", "safe_log", "stack_designs", "step_curve", "step_range",
     "step_resolution", "steady_step", "unstack_design", "value_and_grad", "with_params",

@@ -32,7 +32,7 @@ import numpy as np
 import optax
 
 from . import objectives as ob
-from ._params import PARAMETER_NAMES, ParameterError, parameter_specs, preset
+from ._params import ALIASES, PARAMETER_NAMES, ParameterError, parameter_specs, preset
 
 
 class ConfigError(ValueError):
@@ -470,8 +470,9 @@ def _choice(path, key, value, choices):
 
 
 def _param_range(name):
-    if name == "rod.diameter":
-        return 0.0, 1.0, True, "m"
+    if name in ALIASES:
+        alias = ALIASES[name]
+        return alias.lo, alias.hi, True, alias.unit
     for n, f in parameter_specs():
         if n == name:
             lo, hi, lo_open, _ = f.metadata["range"]
@@ -577,7 +578,7 @@ def parse_config(data: dict, path: str = "<config>") -> Problem:
         design = preset(str(base_t.get("preset", "paper")))
     except ParameterError as exc:
         raise _err(path, "baseline.preset", str(exc)) from None
-    sets = _table(path, "baseline.set", base_t.get("set", {}), set(PARAMETER_NAMES) | {"rod.diameter"})
+    sets = _table(path, "baseline.set", base_t.get("set", {}), set(PARAMETER_NAMES) | set(ALIASES))
     vals = {}
     for k, v in sets.items():
         vals[k] = _num(path, f"baseline.set.{k}", v)
@@ -592,7 +593,7 @@ def parse_config(data: dict, path: str = "<config>") -> Problem:
     var_t = data.get("variables")
     if not var_t:
         raise _err(path, "variables", "missing or empty: name at least one design variable with [lo, hi] bounds")
-    allowed_vars = set(ob.DESIGN_PARAMETERS) | {"rod.diameter", "drive.frequency", "drive.rise_fraction",
+    allowed_vars = set(ob.DESIGN_PARAMETERS) | set(ALIASES) | {"drive.frequency", "drive.rise_fraction",
                                                 "drive.current_min"} | set(PARAMETER_NAMES)
     _table(path, "variables", var_t, allowed_vars)
     variables = []
@@ -607,10 +608,11 @@ def parse_config(data: dict, path: str = "<config>") -> Problem:
             raise _err(path, key, f"lower bound {lo:g} must be below upper bound {hi:g} {unit}")
         if vname == "drive.current_max" and hi > amp:
             raise _err(path, key + "[1]", f"{hi:g} A exceeds limits.amplifier_current = {amp:g} A")
-        if vname == "rod.diameter":
-            vname, lo, hi, unit = "rod.area", math.pi * lo**2 / 4, math.pi * hi**2 / 4, "m^2"
-            if "rod.area" in var_t:
-                raise _err(path, key, "give rod.diameter or rod.area, not both")
+        if vname in ALIASES:
+            alias = ALIASES[vname]
+            if alias.target in var_t:
+                raise _err(path, key, f"give {vname} or {alias.target}, not both")
+            vname, lo, hi, unit = alias.target, alias.to_target(lo), alias.to_target(hi), _param_range(alias.target)[3]
         variables.append(Variable(vname, lo, hi, lo > 0, unit))
     variables = _ordered(variables)
 
@@ -713,8 +715,6 @@ def _design_row(problem, design):
 
 
 def _unit(problem, name):
-    if name == "rod.diameter":
-        return "m"
     return _param_range(name)[3]
 
 

@@ -27,10 +27,9 @@ from typing import Any
 import numpy as np
 
 from ._batch import SolverSettings
-from ._params import PARAMETER_NAMES, Design, ParameterError, parameter_specs, preset, set_params
+from ._params import ALIASES, PARAMETER_NAMES, Design, ParameterError, get_param, parameter_specs, preset, set_params
 
-__all__ = ["SweepConfig", "SweepConfigError", "load_config", "parse_config", "run_sweep", "SweepEngine",
-           "PARAMETER_ALIASES"]
+__all__ = ["SweepConfig", "SweepConfigError", "load_config", "parse_config", "run_sweep", "SweepEngine"]
 
 FORMAT_VERSION = 2
 _CHUNK_DELAY = float(os.environ.get("MSIDM_SWEEP_CHUNK_DELAY", "0") or 0)
@@ -40,12 +39,6 @@ class SweepConfigError(ParameterError):
     """An invalid sweep configuration: the message names the file, the key and the allowed range."""
 
 
-# Derived parameters a sweep may vary instead of a stored one: name -> (target, unit, lo, hi, to_target, doc)
-PARAMETER_ALIASES = {
-    "rod.diameter": ("rod.area", "m", 0.0, 2.0 * math.sqrt(1.0 / math.pi),
-                     lambda d: math.pi * np.asarray(d, dtype=float) ** 2 / 4.0,
-                     "rod diameter d (sets rod.area = pi d^2 / 4)"),
-}
 CYCLES_KEY = "cycles"  # a pseudo-parameter: the number of drive cycles of a variant
 
 _SPECS = dict(parameter_specs())
@@ -59,16 +52,16 @@ _SAMPLE_KEYS = {"low", "high", "scale"}
 
 
 def _unit(name):
-    if name in PARAMETER_ALIASES:
-        return PARAMETER_ALIASES[name][1]
+    if name in ALIASES:
+        return ALIASES[name].unit
     if name == CYCLES_KEY:
         return "1"
     return _SPECS[name].metadata["unit"]
 
 
 def _doc(name):
-    if name in PARAMETER_ALIASES:
-        return PARAMETER_ALIASES[name][5]
+    if name in ALIASES:
+        return ALIASES[name].doc
     if name == CYCLES_KEY:
         return "number of drive cycles simulated"
     return _SPECS[name].metadata["doc"]
@@ -131,18 +124,17 @@ def _flatten(table, prefix=""):
 
 
 def _check_name(path, section, name, *, allow_cycles=True):
-    if name in PARAMETER_ALIASES or name in _SPECS or (allow_cycles and name == CYCLES_KEY):
+    if name in ALIASES or name in _SPECS or (allow_cycles and name == CYCLES_KEY):
         return
     group, _, field = name.partition(".")
-    close = [n for n in (*PARAMETER_NAMES, *PARAMETER_ALIASES) if n.endswith("." + field) or n.startswith(group + ".")]
+    close = [n for n in (*PARAMETER_NAMES, *ALIASES) if n.endswith("." + field) or n.startswith(group + ".")]
     hint = f"; did you mean {', '.join(close[:4])}?" if close else "; `msidm params` lists the names"
     _fail(path, f"[{section}] key {name!r}", f"unknown parameter{hint}")
 
 
 def _range_text(name):
-    if name in PARAMETER_ALIASES:
-        _, unit, lo, hi, _, _ = PARAMETER_ALIASES[name]
-        return f"(0, {hi:g}] {unit}"
+    if name in ALIASES:
+        return f"(0, {ALIASES[name].hi:g}] {ALIASES[name].unit}"
     if name == CYCLES_KEY:
         return "integers > transient"
     lo, hi, lo_open, hi_open = _SPECS[name].metadata["range"]
@@ -153,8 +145,8 @@ def _check_range(path, where, name, values):
     arr = np.asarray(values, dtype=float)
     if name == CYCLES_KEY:
         return
-    if name in PARAMETER_ALIASES:
-        lo, hi, lo_open, hi_open = 0.0, PARAMETER_ALIASES[name][3], True, False
+    if name in ALIASES:
+        lo, hi, lo_open, hi_open = ALIASES[name].lo, ALIASES[name].hi, True, False
     else:
         lo, hi, lo_open, hi_open = _SPECS[name].metadata["range"]
     bad = ~np.isfinite(arr)
@@ -364,23 +356,12 @@ def _check_cycles(path, where, values, transient):
 
 
 def _stored_value(design, name):
-    from ._params import get_param, rod_diameter
-
-    if name == "rod.diameter":
-        return float(rod_diameter(design))
     return float(get_param(design, name))
 
 
 def _to_stored(values):
-    """Map alias names to stored parameters (rod.diameter -> rod.area)."""
-    out = {}
-    for k, v in values.items():
-        if k in PARAMETER_ALIASES:
-            target, *_rest = PARAMETER_ALIASES[k]
-            out[target] = PARAMETER_ALIASES[k][4](v)
-        elif k != CYCLES_KEY:
-            out[k] = v
-    return out
+    """The parameter values of a variant without the cycles pseudo-parameter (set_params maps aliases)."""
+    return {k: v for k, v in values.items() if k != CYCLES_KEY}
 
 
 def _batched_design(cfg, base_design):

@@ -11,7 +11,6 @@ import os
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import matplotlib
 
 jax.config.update("jax_enable_x64", True)  # float64 physics: the entry point switches it on
@@ -34,7 +33,7 @@ def variants(**grid):
     """Designs on a 1-D list of values per parameter (all lists the same length), stacked for vmap."""
     names = list(grid)
     designs = [mj.set_params(base, **dict(zip(names, values))) for values in zip(*grid.values())]
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *designs)
+    return mj.stack_designs(designs)
 
 
 run = jax.jit(jax.vmap(lambda d: mj.simulate(d, CYCLES, samples_per_cycle=1)))

@@ -11,10 +11,10 @@ import functools
 
 import jax
 import mpmath as mp
-import jax.numpy as jnp
 from scipy.optimize import brentq
 
 import msidm_jax as mj
+from msidm_jax import stack_designs  # noqa: F401  (re-exported for the tests)
 
 
 @functools.cache
@@ -32,11 +32,6 @@ def short_run(design):
 def with_params(design, **dotted):
     """set_params with dotted names, values as floats (int leaves would change the jit signature)."""
     return mj.set_params(design, **{k: float(v) for k, v in dotted.items()})
-
-
-def stack_designs(designs):
-    """A batch of designs with the same static fields: leaves stacked along a new leading axis."""
-    return jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(x, dtype=float) for x in leaves]), *designs)
 
 
 def mp_langevin(x):

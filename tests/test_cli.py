@@ -21,7 +21,7 @@ COLUMNS = ["time_s", "current_A", "slider_position_m", "slider_velocity_m_s", "c
 def test_params_json_lists_every_parameter(capsys):
     assert main(["params", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
-    assert [r["name"] for r in rows] == list(mj.PARAMETER_NAMES)
+    assert [r["name"] for r in rows] == [*mj.PARAMETER_NAMES, *mj.ALIASES]
     design = mj.Design()
     for r in rows:
         assert isinstance(r["unit"], str) and r["unit"]
@@ -35,8 +35,8 @@ def test_params_table(capsys):
     assert main(["params", "--preset", "printed"]) == 0
     out = capsys.readouterr().out
     lines = out.strip().splitlines()
-    assert len(lines) == len(mj.PARAMETER_NAMES)
-    for name, line in zip(mj.PARAMETER_NAMES, lines):
+    assert len(lines) == len(mj.PARAMETER_NAMES) + len(mj.ALIASES)
+    for name, line in zip([*mj.PARAMETER_NAMES, *mj.ALIASES], lines):
         assert line.startswith(name + " ")
     assert any(line.startswith("friction.bristle_damping") and " 5 " in line for line in lines)
 
@@ -106,7 +106,8 @@ ERRORS = [
     (["simulate", "--set", "friction.viscous=nan"], ["friction.viscous", "nan"]),
     (["simulate", "--set", "mechanics.slider_mass=inf"], ["mechanics.slider_mass", "inf"]),
     (["simulate", "--set", "rod.length=-inf"], ["rod.length", "-inf"]),
-    (["simulate", "--set", "rod.diameter=0.008"], ["rod.diameter"]),
+    (["simulate", "--set", "rod.radius=0.008"], ["rod.radius"]),
+    (["simulate", "--set", "rod.diameter=2"], ["rod.diameter", "1.12838"]),
     (["simulate", "--set", "nosuch=1"], ["nosuch"]),
     (["simulate", "--set", "rod.length=abc"], ["rod.length", "abc", "not a number"]),
     (["simulate", "--set", "rod.length=0.08m"], ["0.08m"]),
@@ -152,4 +153,4 @@ def test_installed_console_script():
     assert bad.stdout == ""
     good = subprocess.run([str(script), "params", "--json"], capture_output=True, text=True, timeout=120)
     assert good.returncode == 0
-    assert [r["name"] for r in json.loads(good.stdout)] == list(mj.PARAMETER_NAMES)
+    assert [r["name"] for r in json.loads(good.stdout)] == [*mj.PARAMETER_NAMES, *mj.ALIASES]

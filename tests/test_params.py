@@ -109,7 +109,7 @@ def test_rod_area_must_be_below_field_area():
 
 
 def test_unknown_names_and_presets():
-    for name in ("rod.diameter", "nosuch.length", "mass", "rod."):
+    for name in ("rod.radius", "nosuch.length", "mass", "rod."):
         with pytest.raises(mj.ParameterError) as err:
             mj.set_params(DESIGN, **{name: 1.0})
         assert repr(name) in str(err.value)
@@ -143,9 +143,13 @@ def test_set_params_forms_and_immutability():
     assert DESIGN.mechanics.slider_mass == 1.33 and DESIGN.coil.turns == 880.0
     assert d.mechanics.counter_mass == DESIGN.mechanics.counter_mass
     rows = mj.parameter_table(d)
-    assert [r["name"] for r in rows] == list(mj.PARAMETER_NAMES)
+    assert [r["name"] for r in rows] == [*mj.PARAMETER_NAMES, *mj.ALIASES]
     assert {r["name"]: r["value"] for r in rows}["coil.turns"] == 500.0
     for r in rows:
+        if r["name"] in mj.ALIASES:
+            assert r["source"] == f"derived: sets {mj.ALIASES[r['name']].target}"
+            assert r["value"] == pytest.approx(float(mj.get_param(d, r["name"])))
+            continue
         assert r["unit"] and r["source"] and r["range"] == range_text(r["name"])
 
 
@@ -175,3 +179,14 @@ def test_groups_cover_the_parameter_names():
     names = {f"{g}.{f.name}" for g, cls in GROUPS.items() for f in dataclasses.fields(cls) if "range" in f.metadata}
     assert names == set(mj.PARAMETER_NAMES)
     assert len(mj.PARAMETER_NAMES) == len(set(mj.PARAMETER_NAMES))
+
+
+def test_rod_diameter_alias_sets_and_reads_the_area():
+    d = mj.set_params(DESIGN, **{"rod.diameter": 0.010})
+    assert float(d.rod.area) == pytest.approx(np.pi * 0.010**2 / 4, rel=1e-15)
+    assert float(mj.get_param(d, "rod.diameter")) == pytest.approx(0.010, rel=1e-15)
+    for bad in (0.0, -0.01, float("nan"), 2.0):
+        with pytest.raises(mj.ParameterError, match="rod.diameter"):
+            mj.set_params(DESIGN, **{"rod.diameter": bad})
+    with pytest.raises(mj.ParameterError, match="not both"):
+        mj.set_params(DESIGN, **{"rod.diameter": 0.01, "rod.area": 7e-5})
