@@ -185,19 +185,24 @@ def _geometry_values(design):
     return {n: ob.get_value(design, n) for n in CONSTRAINED_ORDER}
 
 
+def _feasible_interval(problem: Problem, k: int, values: dict):
+    """Envelope interval of variable k given the values already chosen for variables 0..k-1.
+
+    Later variables sit at their lower bounds, fixed parameters at the baseline's values.
+    """
+    ctx = dict(_geometry_values(problem.baseline))
+    for later in problem.variables[k + 1:]:
+        if later.name in ctx:
+            ctx[later.name] = later.lo
+    ctx.update(values)
+    return _interval(problem.variables[k].name, ctx, problem.envelope)
+
+
 def to_design(problem: Problem, u):
     """Physical design of unconstrained coordinates u (n_vars,), feasible by construction."""
-    known = _geometry_values(problem.baseline)
-    lows = {v.name: v.lo for v in problem.variables}
     values = {}
-    env = problem.envelope
     for k, var in enumerate(problem.variables):
-        ctx = dict(known)
-        for later in problem.variables[k + 1:]:
-            if later.name in ctx:
-                ctx[later.name] = lows[later.name]
-        ctx.update(values)
-        clo, chi = _interval(var.name, ctx, env)
+        clo, chi = _feasible_interval(problem, k, values)
         lo = jnp.maximum(var.lo, clo)
         hi = jnp.minimum(var.hi, chi)
         hi = jnp.maximum(hi, lo * (1.0 + 1e-12) if var.log else lo)
@@ -209,16 +214,9 @@ def to_design(problem: Problem, u):
 
 def from_design(problem: Problem, design):
     """Unconstrained coordinates of a design (clipped into its feasible intervals)."""
-    known = _geometry_values(problem.baseline)
-    lows = {v.name: v.lo for v in problem.variables}
     values, us = {}, []
     for k, var in enumerate(problem.variables):
-        ctx = dict(known)
-        for later in problem.variables[k + 1:]:
-            if later.name in ctx:
-                ctx[later.name] = lows[later.name]
-        ctx.update(values)
-        clo, chi = _interval(var.name, ctx, problem.envelope)
+        clo, chi = _feasible_interval(problem, k, values)
         lo = max(var.lo, float(clo))
         hi = max(min(var.hi, float(chi)), lo)
         x = float(ob.get_value(design, var.name))
