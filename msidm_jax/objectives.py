@@ -121,9 +121,14 @@ def run(design: Design, fidelity: Fidelity = FAST, *, track_tension: bool = Fals
 def validity_ratios(design: Design, names=None, *, fidelity: Fidelity = FAST):
     """(n,) value / bound of the validity limits ``names`` (default all, ``_limits.LIMITS``) of the
     design at its own drive: <= 1 within each limit. Differentiable."""
+    return limit_ratios(design, run(design, fidelity, track_tension=True), names)
+
+
+def limit_ratios(design: Design, sim, names=None):
+    """(n,) value / bound of the validity limits ``names`` from a ``run(design, ..., track_tension=True)``
+    result ``sim`` of the same design (so a caller that needs its step too simulates once)."""
     from ._limits import LIMIT_NAMES, Measured, evaluate
 
-    sim = run(design, fidelity, track_tension=True)
     ev = evaluate(design, Measured(sim.preload_needed, sim.compression_peak))
     return jnp.stack([ev[n]["ratio"] for n in (LIMIT_NAMES if names is None else names)])
 
@@ -355,5 +360,5 @@ __all__ = [
     "at_drive", "batched_value_and_grad", "check_names", "current_for_step", "get_value", "linear_fit", "linearity",
     "mean_speed", "report", "run", "safe_log", "stack_designs", "step_curve", "step_range",
     "step_resolution", "steady_step", "unstack_design", "value_and_grad", "with_params",
-    "step_under_load", "speed_under_load", "stall_load", "validity_ratios",
+    "step_under_load", "speed_under_load", "stall_load", "validity_ratios", "limit_ratios",
 ]

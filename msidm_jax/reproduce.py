@@ -109,7 +109,7 @@ def reproduce(out_dir="reproduce", *, preset="zhao2018", quick=False, progress=N
     res = np.asarray(res)
     fitres = FitResult(problem=problem, values=values, cost=0.5 * float(np.sum(res ** 2)),
                        data_cost=0.5 * float(np.sum(res ** 2)), residuals=res, starts=[], seconds=0.0)
-    ident = identifiability(fitres, n_profile=5 if quick else 9)
+    ident = identifiability(fitres, n_profile=3 if quick else 9)
     # f_max's sensitivity: at the loss condition (margin 0 at 120 Hz), d log f_max / d log p_j =
     # -(d margin / d log p_j) / (d margin / d log f).
     k_loss = len(PAPER_TARGETS.steps) + [t.lost for t in PAPER_TARGETS.stick_slip].index(True)

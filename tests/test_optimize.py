@@ -56,12 +56,31 @@ def test_shipped_configs_parse():
             assert u0.shape[0] == len(p.pareto_weights) * p.starts
 
 
+# winding.mode 'given': turns and masses are variables (the shipped configs use 'geometry', tested below).
+GIVEN = """
+[problem]
+name = "given"
+description = "the nine variables of winding.mode 'given'"
+[variables]
+"coil.turns" = [200.0, 4000.0]
+"coil.field_area" = [60e-6, 900e-6]
+"coil.return_permeability" = [1.0, 2000.0]
+"rod.diameter" = [4e-3, 16e-3]
+"rod.length" = [0.03, 0.15]
+"mechanics.counter_mass" = [0.05, 1.5]
+"mechanics.slider_mass" = [0.3, 3.0]
+"mechanics.prestress_stiffness" = [1e4, 1e8]
+"mechanics.rod_damping" = [20.0, 1e4]
+[[objective]]
+metric = "step"
+current = 0.4
+goal = "minimize"
+"""
+
+
 @pytest.mark.parametrize("limits", [{}, {"max_total_mass": 1.2, "length": 0.15, "diameter": 0.03}])
 def test_every_u_maps_to_a_feasible_design(limits):
-    path = [p for p in CONFIGS if os.path.basename(p).startswith("a_")][0]
-    p = op.load_config(path)
-    import dataclasses
-
+    p = op.parse_config(__import__("tomllib").loads(GIVEN), "given.toml")
     p = dataclasses.replace(p, envelope=dataclasses.replace(p.envelope, **limits))
     u = 4.0 * jax.random.normal(jax.random.PRNGKey(0), (400, len(p.variables)))
 
@@ -172,6 +191,7 @@ def test_cli_optimize_end_to_end(tmp_path, capsys):
     assert len(hist) == 1 + 4 * 2  # (steps + 1) iterations x 2 starts
     md = (out / "metrics.md").read_text()
     assert "| quantity | baseline | optimized |" in md
+    assert "## Build sheet" in md and "| turns (whole) / turns that fit | 880 / " in md
     assert math.isfinite(s["seconds"])
     # The coil as wound (msidm_jax._winding) for both designs: the paper's 880 turns on its Phi 8 mm
     # rod, a Phi 16.73 mm winding, 3.24 ohm of wire, 17.3 W at the 0-4 A saw-tooth; more turns, more copper.
@@ -289,9 +309,67 @@ def test_geometry_mode_every_u_is_a_buildable_design():
     assert float(jnp.max(vals["housing.outer_diameter"])) <= 0.040 * (1 + 1e-12)  # the envelope's diameter
     d = p.whole(op.to_design(p, u[0])[0])
     assert float(d.coil.turns) == math.floor(float(turns[0]))
+    # as built: the two IEC 60317 wires around the optimizer's diameter, grade-1 enamel, whole turns
+    built = p.as_built(op.to_design(p, u[0])[0])
+    wire = float(vals["winding.wire_diameter"][0])
+    assert len(built) == 2
+    lo, hi = (float(b.winding.wire_diameter) for b in built)
+    assert lo <= wire <= hi and hi / lo < 1.3
+    for b in built:
+        n = float(b.winding.wire_diameter)
+        assert any(abs(n - s) < 1e-12 for s in _winding.IEC60317)
+        assert float(b.winding.insulation_build) == pytest.approx(_winding.iec60317_wire(n, 1)[1], abs=1e-12)
+        assert float(b.coil.turns) == math.floor(float(_winding.turns_that_fit(b, whole=False)))
     # The derived quantities are not variables in this mode; the geometry ones only in this mode.
     with pytest.raises(op.ConfigError, match="follows from the winding"):
         op.parse_config(tomllib.loads(GEOMETRY.replace('"counter.length"', '"coil.turns" = [100.0, 900.0]\n#')),
                         "g.toml")
     with pytest.raises(op.ConfigError, match="only with the baseline in winding.mode = 'geometry'"):
         op.parse_config(tomllib.loads(GEOMETRY.replace('"winding.mode" = "geometry"', "")), "g.toml")
+
+
+def test_loss_simulates_each_distinct_metric_once(monkeypatch):
+    """Problem (a): the objective step at 0.4 A, the constraints at 4 A and (again) 0.4 A, and the
+    validity limits at the design's own drive (4 A, 10 Hz) take two simulations, not four: the limits'
+    run gives the 4 A step, and the repeated 0.4 A term reuses the objective's value."""
+    from types import SimpleNamespace
+
+    from msidm_jax.optimize import problem as pm
+
+    p = op.load_config([c for c in CONFIGS if os.path.basename(c).startswith("a_")][0])
+    calls = []
+
+    def fake_run(design, fidelity, *, track_tension=False):
+        i = design.drive.current_max
+        calls.append((float(i), float(design.drive.frequency), track_tension))
+        return SimpleNamespace(steady_step=i * 1e-6, preload_needed=100.0 * i, compression_peak=10.0 * i)
+
+    monkeypatch.setattr(ob, "run", fake_run)
+    u0, w = op.start_points(p)
+    loss, aux = pm.loss_terms(p, u0[0], w[0])
+    assert sorted(calls) == [(0.4, 10.0, False), (4.0, 10.0, True)]
+    np.testing.assert_allclose(aux["objectives"], [0.4e-6])
+    np.testing.assert_allclose(aux["constraints"], [4e-6, 0.4e-6])
+    assert aux["limits"].shape == (len(p.validity),) and np.isfinite(float(loss))
+    # a term at another drive is its own simulation; "resolution" is the step at 0.4 A
+    assert pm._term_key(pm.Term("resolution", current=0.4, frequency=10.0)) == pm._term_key(
+        pm.Term("step", current=0.4, frequency=10.0))
+    assert pm.at_own_drive(p, pm.Term("step", current=4.0, frequency=10.0))
+    assert not pm.at_own_drive(p, pm.Term("step", current=4.0, frequency=50.0))
+
+
+def test_as_built_keeps_the_wire_that_meets_more(monkeypatch):
+    """The verified design is whichever IEC wire around the optimizer's diameter breaks fewer constraints
+    and limits, then has the lower verified loss."""
+    import tomllib
+
+    from msidm_jax.optimize import run as rn
+
+    p = op.parse_config(tomllib.loads(GEOMETRY), "g.toml")
+    d, _ = op.to_design(p, jnp.asarray(op.from_design(p, p.baseline)) + 0.3)
+    lo, hi = p.as_built(d)
+    scores = {float(lo.winding.wire_diameter): (1, -20.0), float(hi.winding.wire_diameter): (0, -10.0)}
+    monkeypatch.setattr(rn, "verified_score", lambda prob, dd, w: scores[float(dd.winding.wire_diameter)])
+    assert float(rn.pick_built(p, d, [1.0], log=None).winding.wire_diameter) == float(hi.winding.wire_diameter)
+    scores[float(lo.winding.wire_diameter)] = (0, -20.0)
+    assert float(rn.pick_built(p, d, [1.0], log=None).winding.wire_diameter) == float(lo.winding.wire_diameter)

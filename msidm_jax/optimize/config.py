@@ -146,7 +146,7 @@ def parse_config(data: dict, path: str = "<config>") -> Problem:
                           allowed=", ".join(LIMIT_NAMES))
     for v in validity:
         choice(path, "limits.validity", v, LIMIT_NAMES)
-    validity_weight = number(path, "limits.validity_weight", limits.get("validity_weight", 1.0), 0.0, 1e6)
+    validity_weight = number(path, "limits.validity_weight", limits.get("validity_weight", 100.0), 0.0, 1e6)
     env = _build(path, "envelope", Envelope, **_table(path, "envelope", data.get("envelope", {}), set(ENVELOPE_KEYS)))
     try:
         env.check_fit()

@@ -19,13 +19,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import objectives as ob
+from .. import _winding, objectives as ob
 from .._limits import LIMIT_NAMES, LIMITS
 from .._validation import ConfigError, choice, number
 from .._params import DERIVED, set_params
 from .envelope import CONSTRAINED_ORDER, GEOMETRY_ONLY, Envelope, envelope_usage, interval
 
-METRIC_NAMES = ("step", "speed", "resolution", "range", "linearity", "current", "current_for_step")
+METRIC_NAMES = ("step", "speed", "resolution", "range", "linearity", "current", "current_for_step", "stall_load")
 GOALS = ("minimize", "maximize", "target")
 SCHEDULES = ("warmup_cosine", "constant", "exponential")
 # Optimizer settings: (lo, hi, lo_open, integer), checked on construction of a Problem.
@@ -55,7 +55,7 @@ class Variable:
 class Term:
     """One objective term or metric constraint."""
 
-    metric: str                 # step | speed | resolution | range | linearity | current
+    metric: str                 # one of METRIC_NAMES
     current: float | None = None
     frequency: float | None = None
     goal: str = "minimize"      # minimize | maximize | target (objectives); min/max for constraints
@@ -103,7 +103,7 @@ class Problem:
     clip: float = 5.0                    # per-start gradient-norm clip before Adam (0: off)
     pareto_weights: tuple | None = None  # weight of objective 0; objective 1 gets 1 - w
     validity: tuple = LIMIT_NAMES        # validity limits (_limits.LIMITS) enforced as penalties; () for none
-    validity_weight: float = 1.0
+    validity_weight: float = 100.0       # as a metric constraint's default weight
 
     def __post_init__(self):
         object.__setattr__(self, "variables", ordered(self.variables))
@@ -176,10 +176,28 @@ class Problem:
         return self.baseline
 
     def whole(self, design):
-        """``design`` as built: whole turns in winding.mode 'geometry' (others unchanged)."""
+        """``design`` with whole turns in winding.mode 'geometry' (others unchanged)."""
         if design.winding.mode == "geometry" and self.baseline.winding.whole_turns:
             return set_params(design, **{"winding.whole_turns": True})
         return design
+
+    def as_built(self, design):
+        """The designs a workshop could build from ``design``: whole turns (``whole``) and, where the
+        wire diameter is a variable, each of the two IEC 60317 sizes around the optimizer's diameter
+        (grade-1 enamel; the turns that fit follow). ``run_problem`` verifies each and keeps the better."""
+        design = self.whole(design)
+        if design.winding.mode != "geometry" or "winding.wire_diameter" not in self.names:
+            return [design]
+        d = float(design.winding.wire_diameter)
+        sizes = sorted(_winding.IEC60317)
+        below = [n for n in sizes if n <= d * (1 + 1e-9)]
+        above = [n for n in sizes if n >= d * (1 - 1e-9)]
+        nominal = sorted({n for n in (below[-1:] + above[:1])}) or [min(sizes, key=lambda n: abs(math.log(n / d)))]
+        out = []
+        for n in nominal:
+            bare, build = _winding.iec60317_wire(n, 1)
+            out.append(set_params(design, **{"winding.wire_diameter": bare, "winding.insulation_build": build}))
+        return out
 
     @property
     def names(self):
@@ -266,7 +284,25 @@ def metric_value(term: Term, design, fidelity, amplifier=4.0):
     if term.metric == "current_for_step":
         return ob.current_for_step(design, term.step, term.frequency, hi=amplifier, fidelity=fidelity,
                                    iters=12 if fidelity.rtol >= 1e-9 else 30)
+    if term.metric == "stall_load":
+        return ob.stall_load(design, term.current, term.frequency, fidelity=fidelity)
     raise ValueError(term.metric)
+
+
+def _term_key(term: Term):
+    """Terms with the same key have the same value (a constraint on the objective's own metric)."""
+    if term.metric == "resolution":  # the step at the minimum usable current
+        return ("step", 0.4 if term.current is None else term.current, term.frequency, None, term.measure)
+    return (term.metric, term.current, term.frequency, term.step, term.measure)
+
+
+def at_own_drive(problem: Problem, term: Term) -> bool:
+    """Static: the term's current and frequency are the design's own drive (the baseline's, and not
+    variables), so its step is that of the validity limits' simulation."""
+    names, drive = problem.names, problem.baseline.drive
+    own_i = term.current is None or ("drive.current_max" not in names and term.current == float(drive.current_max))
+    own_f = term.frequency is None or ("drive.frequency" not in names and term.frequency == float(drive.frequency))
+    return own_i and own_f
 
 
 def soft_log(x, x0):
@@ -309,17 +345,33 @@ def loss_terms(problem: Problem, u, weights):
     """(loss, aux) of one start: weights (n_objectives,) multiply the objective terms."""
     design, values = to_design(problem, u)
     fid = problem.fidelity
+    # One simulation per distinct metric: the validity limits' run (the design's own drive, rod force
+    # tracked) also gives the step there; a constraint on an objective's metric reuses its value.
+    ratios, own_step = jnp.zeros((0,)), None
+    if problem.validity:
+        sim = ob.run(design, fid, track_tension=True)
+        ratios, own_step = ob.limit_ratios(design, sim, problem.validity), sim.steady_step
+    cache = {}
+
+    def value(term):
+        key = _term_key(term)
+        if key not in cache:
+            if own_step is not None and term.metric in ("step", "speed") and at_own_drive(problem, term):
+                cache[key] = own_step if term.metric == "step" else own_step * design.drive.frequency
+            else:
+                cache[key] = metric_value(term, design, fid, problem.amplifier_current)
+        return cache[key]
+
     obj_vals, con_vals = [], []
     loss = 0.0
     for k, term in enumerate(problem.objectives):
-        m = metric_value(term, design, fid, problem.amplifier_current)
+        m = value(term)
         obj_vals.append(m)
         loss = loss + weights[k] * term.weight * objective_term(term, m)
     for term in problem.constraints:
-        m = metric_value(term, design, fid, problem.amplifier_current)
+        m = value(term)
         con_vals.append(m)
         loss = loss + penalty(term, m)
-    ratios = validity_ratios(problem, design, fid)
     loss = loss + validity_penalty(problem, design, ratios)
     aux = dict(objectives=jnp.stack(obj_vals), constraints=jnp.stack(con_vals) if con_vals else jnp.zeros((0,)),
                values=jnp.stack([values[n] for n in problem.names]), limits=ratios)
@@ -330,13 +382,6 @@ def enforced(problem: Problem, design):
     """The validity limits the problem enforces that apply to the design (static: the amplifier mode)."""
     by_name = {lim.name: lim for lim in LIMITS}
     return tuple(n for n in problem.validity if by_name[n].applies(design))
-
-
-def validity_ratios(problem: Problem, design, fidelity):
-    """(n,) value / bound of the problem's validity limits at the design's own drive (() if none)."""
-    if not problem.validity:
-        return jnp.zeros((0,))
-    return ob.validity_ratios(design, problem.validity, fidelity=fidelity)
 
 
 def validity_penalty(problem: Problem, design, ratios):
@@ -362,6 +407,8 @@ def term_label(t: Term):
     s = t.metric + (f" at {', '.join(at)}" if at else "")
     if t.metric == "current_for_step":
         s = f"current (A) for a {t.step:g} m step" + (f" at {', '.join(at)}" if at else "")
+    if t.metric == "stall_load":
+        s = "stall load (N)" + (f" at {', '.join(at)}" if at else "")
     if t.goal == "constraint":
         if t.minimum is not None:
             s += f" >= {t.minimum:g}"

@@ -27,7 +27,8 @@ def design_row(problem, design):
 
 
 # The buildable coil and masses of a design (``_winding``, the wire's own resistance): (key, unit).
-COIL_ROWS = (("turns", "1"), ("turns_fit", "1"), ("window_used", "1"), ("outer_diameter", "m"),
+COIL_ROWS = (("wire_diameter", "m"), ("rod_diameter", "m"), ("rod_length", "m"), ("housing_inner_diameter", "m"),
+             ("housing_length", "m"), ("end_cap_thickness", "m"), ("counter_length", "m"), ("turns", "1"), ("turns_fit", "1"), ("window_used", "1"), ("outer_diameter", "m"),
              ("slider_outer_diameter", "m"), ("wire_length", "m"), ("copper_mass", "kg"), ("resistance", "ohm"),
              ("inductance", "H"), ("current_rms", "A"), ("current_density", "A/m^2"), ("power", "W"),
              ("temperature_rise", "K"), ("slider_mass_budget", "kg"), ("copper_and_rod_mass", "kg"),
@@ -57,7 +58,15 @@ def coil_row(problem, design):
     else:
         out["slider_outer_diameter"] = out["outer_diameter"] + 2.0 * (float(design.winding.clearance)
                                                                       + problem.envelope.housing_wall)
-    out.update(slider_mass_budget=float(m.slider), copper_and_rod_mass=float(m.copper + m.rod),
+    geometric = design.winding.mode == "geometry"  # housing and counter dimensions are the design's
+    nan = float("nan")
+    out.update(wire_diameter=float(design.winding.wire_diameter),
+               rod_diameter=float(ob.get_value(design, "rod.diameter")), rod_length=float(design.rod.length),
+               housing_inner_diameter=float(design.housing.inner_diameter) if geometric else nan,
+               housing_length=float(design.housing.length) if geometric else nan,
+               end_cap_thickness=float(design.housing.end_cap_thickness) if geometric else nan,
+               counter_length=float(design.counter.length) if geometric else nan,
+               slider_mass_budget=float(m.slider), copper_and_rod_mass=float(m.copper + m.rod),
                slider_mass=float(design.mechanics.slider_mass), counter_mass=float(design.mechanics.counter_mass))
     return {k: out[k] for k, _ in COIL_ROWS}
 
@@ -117,6 +126,59 @@ def _fmt(v):
     return str(v)
 
 
+def _sheet(entry, amplifier):
+    """{row: text} of one design's build sheet (a summary.json entry; SI converted to mm, kg, ...)."""
+    par, c, m = entry["parameters"], entry["coil"], entry["metrics"]
+    lim = {r["name"]: r for r in entry["limits"]["rows"]}
+
+    def mm(x):
+        return f"{x * 1e3:.2f}"
+
+    rows = {
+        "wire, copper diameter (mm; IEC 60317 grade 1)": mm(c["wire_diameter"]),
+        "turns (whole) / turns that fit": f"{c['turns']:.0f} / {c['turns_fit']:.0f}",
+        "Terfenol-D rod diameter x length (mm)": f"{mm(c['rod_diameter'])} x {mm(c['rod_length'])}",
+        "housing bore / length / end caps (mm)": f"{mm(c['housing_inner_diameter'])} / {mm(c['housing_length'])} / "
+                                                 f"{mm(c['end_cap_thickness'])}",
+        "counter mass length (mm)": mm(c["counter_length"]),
+        "return-path permeability / flux-path area (mm^2)":
+            f"{par['coil.return_permeability']:.3g} / {par['coil.field_area'] * 1e6:.0f}"
+            if "coil.return_permeability" in par and "coil.field_area" in par else "",
+        "prestress stiffness (N/m)": f"{par['mechanics.prestress_stiffness']:.3g}"
+        if "mechanics.prestress_stiffness" in par else "",
+        "winding outer diameter / slider outer diameter (mm)": f"{mm(c['outer_diameter'])} / {mm(c['slider_outer_diameter'])}",
+        "wire length (m) / copper (kg)": f"{c['wire_length']:.1f} / {c['copper_mass']:.3f}",
+        "slider mass (kg) / counter mass (kg)": f"{c['slider_mass']:.3f} / {c['counter_mass']:.3f}",
+        "resistance at winding.temperature (ohm) / L0 (mH)": f"{c['resistance']:.2f} / {c['inductance'] * 1e3:.1f}",
+        "rms current (A) / current density (A/mm^2)": f"{c['current_rms']:.2f} / {c['current_density'] * 1e-6:.2f}",
+        "Joule power (W) / steady temperature rise (K)": f"{c['power']:.1f} / {c['temperature_rise']:.0f}",
+        f"voltage an ideal source needs (V; amplifier: {amplifier})":
+            f"{lim['amplifier_voltage']['value']:.0f}" if "amplifier_voltage" in lim else "",
+        "rod tension demand / preload (N)": f"{lim['rod_contact']['value']:.0f} / {lim['rod_contact']['bound']:.0f}"
+        if "rod_contact" in lim else "",
+        "step at 0.4 A / 4 A (um)": f"{m['step_at_0.4A_m'] * 1e6:.4g} / {m['step_at_4A_m'] * 1e6:.4g}",
+        "validity limits active (>= 0.95)": ", ".join(entry["limits"]["active"]) or "none",
+        "validity limits broken": ", ".join(entry["limits"]["broken"]) or "none",
+    }
+    return rows
+
+
+def build_sheet(problem, summary):
+    """Markdown lines: each design as a workshop would build it (wire, turns, dimensions, masses,
+    electrics, limits), baseline first."""
+    base = problem.baseline
+    amp = (f"{base.amplifier.mode}, {float(base.amplifier.voltage_limit):.3g} V limit"
+           if base.amplifier.mode != "ideal" else "ideal current source")
+    entries = [summary["baseline"]] + summary["optimized"]
+    sheets = [_sheet(e, amp) for e in entries]
+    heads = ["baseline"] + ([f"w={o['weights'][0]:g}" for o in summary["optimized"]]
+                            if len(summary["optimized"]) > 1 else ["optimized (as built)"])
+    lines = ["## Build sheet", "", "| | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
+    for row in sheets[0]:
+        lines.append(f"| {row} | " + " | ".join(sh[row] for sh in sheets) + " |")
+    return lines + ["", "## All quantities", ""]
+
+
 def write_metrics(problem, summary, path):
     opts = summary["optimized"]
     lines = [f"# {problem.name}", "", problem.description, "",
@@ -124,6 +186,7 @@ def write_metrics(problem, summary, path):
              f"{problem.verify.rtol:g}, atol {problem.verify.atol:g}; optimized at {problem.fidelity.n_cycles} "
              f"cycles, rtol {problem.fidelity.rtol:g}. Run time {summary['seconds']:.0f} s "
              f"(first step incl. compile {summary['compile_seconds']:.0f} s).", ""]
+    lines += build_sheet(problem, summary)
     heads = ["baseline"] + ([f"w={o['weights'][0]:g}" for o in opts] if len(opts) > 1 else ["optimized"])
     lines.append("| quantity | " + " | ".join(heads) + " |")
     lines.append("|---|" + "---|" * len(heads))
@@ -175,7 +238,7 @@ def write_history(problem, res, path):
 
 # SI unit of each metric (objectives.py): lengths in m, speed in m/s, currents in A, ratios 1.
 METRIC_UNITS = {"step": "m", "resolution": "m", "speed": "m/s", "range": "1", "linearity": "1",
-                "current": "A", "current_for_step": "A"}
+                "current": "A", "current_for_step": "A", "stall_load": "N"}
 
 
 def term_unit(term) -> str:
@@ -184,7 +247,7 @@ def term_unit(term) -> str:
 
 
 _METRIC_NAMES = {"step": "step", "resolution": "step resolution", "speed": "mean speed",
-                 "range": "step range s(4 A) / s(0.4 A)", "current": "peak current"}
+                 "range": "step range s(4 A) / s(0.4 A)", "current": "peak current", "stall_load": "stall load"}
 
 
 def axis_quantity(term) -> str:
@@ -210,7 +273,7 @@ def _display(values, unit):
 
     if unit == "m":
         return plotting.length_axis(values)
-    if unit in ("m/s", "A"):
+    if unit in ("m/s", "A", "N"):
         return plotting.scaled(values, unit)
     return np.asarray(values, dtype=float), unit
 

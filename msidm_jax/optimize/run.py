@@ -101,6 +101,8 @@ def optimize(problem: Problem, *, log=print) -> Result:
     hist = {"loss": [], "objectives": [], "constraints": [], "values": [], "grad_norm": []}
     best_u, best_loss = np.array(u), np.full(u.shape[0], np.inf)
     feas_u, feas_loss = np.array(u), np.full(u.shape[0], np.inf)  # best iterate meeting the constraints
+    applies = set(enforced(problem, problem.baseline))  # and the validity limits (static: the amplifier mode)
+    limit_cols = [j for j, name in enumerate(problem.validity) if name in applies]
     t0 = time.perf_counter()
     compile_s = 0.0
     for it in range(problem.steps + 1):
@@ -119,6 +121,9 @@ def optimize(problem: Problem, *, log=print) -> Result:
                 feas &= cons[:, j] >= t.minimum
             if t.maximum is not None:
                 feas &= cons[:, j] <= t.maximum
+        ratios = np.asarray(aux["limits"])
+        for j in limit_cols:
+            feas &= ratios[:, j] <= 1.0
         fbetter = feas & (loss < feas_loss)
         feas_loss = np.where(fbetter, loss, feas_loss)
         feas_u[fbetter] = u_prev[fbetter]
@@ -133,7 +138,8 @@ def optimize(problem: Problem, *, log=print) -> Result:
             log(f"  {it:>{_W_ITER}d}" + "".join(f"  {x:>{_W_LOSS}.5g}" for x in loss)
                 + f"  {time.perf_counter() - t0:>{_W_TIME}.1f}")
     hist = {k: np.stack(v) for k, v in hist.items()}
-    # Prefer each start's best iterate that meets the metric constraints (at the fast fidelity).
+    # Prefer each start's best iterate that meets the metric constraints and the validity limits (at
+    # the fast fidelity).
     found = np.isfinite(feas_loss)
     best_u[found] = feas_u[found]
     best_loss = np.where(found, feas_loss, best_loss)
@@ -183,6 +189,37 @@ def verify_limits(problem: Problem, design) -> dict:
             "broken": [r["name"] for r in rows if r["enforced"] and r["ratio"] > 1.0]}
 
 
+def verified_score(problem: Problem, design, weights):
+    """(violations, loss) of a design at the verification fidelity: the metric constraints not met
+    plus the enforced validity limits broken, and the weighted objective terms plus penalties."""
+    from .problem import objective_term, penalty
+
+    values = verify_terms(problem, design)
+    n_obj = len(problem.objectives)
+    loss = sum(float(w) * t.weight * float(objective_term(t, v))
+               for w, t, v in zip(weights, problem.objectives, values[:n_obj]))
+    loss += sum(float(penalty(t, v)) for t, v in zip(problem.constraints, values[n_obj:]))
+    unmet = sum(not ((t.minimum is None or v >= t.minimum * (1 - 1e-9)) and (t.maximum is None or v <= t.maximum * (1 + 1e-9)))
+                for t, v in zip(problem.constraints, values[n_obj:]))
+    return unmet + len(verify_limits(problem, design)["broken"]), loss
+
+
+def pick_built(problem: Problem, design, weights, log=print):
+    """The as-built design (``Problem.as_built``) that breaks the fewest constraints and limits at the
+    verification fidelity, then has the lowest verified loss."""
+    log = log or (lambda *a: None)
+    candidates = problem.as_built(design)
+    if len(candidates) == 1:
+        return candidates[0]
+    scores = [verified_score(problem, d, weights) for d in candidates]
+    k = min(range(len(candidates)), key=lambda j: scores[j])
+    for d, (bad, loss) in zip(candidates, scores):
+        log(f"  as built with {float(d.winding.wire_diameter) * 1e3:g} mm wire ({float(d.coil.turns):.0f} turns): "
+            f"{bad} constraints/limits not met, verified loss {loss:.5g}")
+    log(f"  kept the {float(candidates[k].winding.wire_diameter) * 1e3:g} mm wire")
+    return candidates[k]
+
+
 def run_problem(problem: Problem, out_dir: str, *, log=print) -> dict:
     """Optimize, verify at tight tolerance, write parameters, history, plots and metric tables.
 
@@ -209,10 +246,10 @@ def run_problem(problem: Problem, out_dir: str, *, log=print) -> dict:
     for g in groups:
         finite = [i for i in g if np.isfinite(res.best_loss[i])]
         picks.append(min(finite, key=lambda i: res.best_loss[i]) if finite else g[0])
-    designs = [problem.whole(to_design(problem, jnp.asarray(res.best_u[i]))[0]) for i in picks]
-
     log("verifying at tight tolerance "
         f"({problem.verify.n_cycles} cycles, rtol {problem.verify.rtol:g}, atol {problem.verify.atol:g}) ...")
+    designs = [pick_built(problem, to_design(problem, jnp.asarray(res.best_u[i]))[0], res.weights[i], log)
+               for i in picks]
     base_report = ob.report(base, freq, fidelity=problem.verify)
     base_terms = verify_terms(problem, base)
     reports, terms_v = [], []
