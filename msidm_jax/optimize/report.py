@@ -156,7 +156,8 @@ def _sheet(entry, amplifier):
             f"{lim['amplifier_voltage']['value']:.0f}" if "amplifier_voltage" in lim else "",
         "rod tension demand / preload (N)": f"{lim['rod_contact']['value']:.0f} / {lim['rod_contact']['bound']:.0f}"
         if "rod_contact" in lim else "",
-        "step at 0.4 A / 4 A (um)": f"{m['step_at_0.4A_m'] * 1e6:.4g} / {m['step_at_4A_m'] * 1e6:.4g}",
+        f"step at 0.4 A / 4 A, {m['frequency_Hz']:g} Hz (um)": f"{m['step_at_0.4A_m'] * 1e6:.4g} / "
+                                                              f"{m['step_at_4A_m'] * 1e6:.4g}",
         "validity limits active (>= 0.95)": ", ".join(entry["limits"]["active"]) or "none",
         "validity limits broken": ", ".join(entry["limits"]["broken"]) or "none",
     }
