@@ -54,6 +54,13 @@ def test_shipped_configs_parse():
         assert u0.shape[1] == len(p.variables) and w.shape == (u0.shape[0], len(p.objectives))
         if p.pareto_weights is not None:
             assert u0.shape[0] == len(p.pareto_weights) * p.starts
+        # the ready problems vary the calibrated device's dimensions (turns and masses follow)
+        assert p.baseline.winding.mode == "geometry" and p.baseline.amplifier.mode == "current"
+    stall = op.load_config([c for c in CONFIGS if os.path.basename(c).startswith("e_")][0])
+    from msidm_jax.optimize import report
+
+    assert op.term_label(stall.objectives[0]) == "maximize stall load (N) at 4 A, 10 Hz"
+    assert report.term_unit(stall.objectives[0]) == "N"
 
 
 # winding.mode 'given': turns and masses are variables (the shipped configs use 'geometry', tested below).
