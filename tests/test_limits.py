@@ -134,7 +134,9 @@ def test_the_optimizer_penalizes_broken_limits_only():
     inside = jnp.array([0.5, 0.9, -1.0, 0.99])
     assert float(validity_penalty(problem, ideal, inside)) == 0.0
     past = jnp.array([2.0, 0.9, -1.0, 3.0])
-    assert float(validity_penalty(problem, ideal, past)) == pytest.approx(math.log(2.0) ** 2 + math.log(3.0) ** 2)
+    w = problem.validity_weight
+    assert w == 100.0  # as a metric constraint's default weight
+    assert float(validity_penalty(problem, ideal, past)) == pytest.approx(w * (math.log(2.0) ** 2 + math.log(3.0) ** 2))
     amp = mj.set_params(PAPER, **{"amplifier.mode": "current"})
     assert "amplifier_voltage" not in enforced(problem, amp)
-    assert float(validity_penalty(problem, amp, past)) == pytest.approx(math.log(2.0) ** 2)
+    assert float(validity_penalty(problem, amp, past)) == pytest.approx(w * math.log(2.0) ** 2)
