@@ -197,7 +197,8 @@ def map2d(ax, x, y, z, xlabel: str, ylabel: str, zlabel: str, log=None, *, xscal
 
     The colour scale follows ``scale_kind(z, log)``: LogNorm (viridis) for positive data spanning
     decades, SymLogNorm (diverging, symmetric about zero, linear within ±linthresh(z)) for data
-    with zeros or negative values spanning decades, else linear. Labelled contours (decades on a
+    with zeros or negative values spanning decades, else linear (diverging, centred on zero, when
+    the data have both signs). Labelled contours (decades on a
     log scale), except on a symmetric scale, whose colours show the sign.
     """
     import matplotlib.colors as mcolors
@@ -212,13 +213,19 @@ def map2d(ax, x, y, z, xlabel: str, ylabel: str, zlabel: str, log=None, *, xscal
     elif kind == "symlog":
         top = float(np.abs(finite).max())
         norm, cmap = mcolors.SymLogNorm(linthresh(finite), vmin=-top, vmax=top, base=10), DIVERGING
+    elif finite.size and finite.min() < 0 < finite.max():  # both signs on a linear scale: centred on 0
+        norm, cmap = mcolors.TwoSlopeNorm(0.0, float(finite.min()), float(finite.max())), DIVERGING
     else:
         lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
         norm, cmap = mcolors.Normalize(lo, hi if hi > lo else lo + 1.0), SEQUENTIAL
     cmap = plt.get_cmap(cmap).with_extremes(bad=MISSING)
     xe, ye = _edges(x, xscale == "log"), _edges(y, yscale == "log")
     mesh = ax.pcolormesh(xe, ye, z, norm=norm, cmap=cmap, shading="flat")
-    ax.get_figure().colorbar(mesh, ax=ax, label=zlabel)
+    bar = ax.get_figure().colorbar(mesh, ax=ax, label=zlabel)
+    if isinstance(norm, mcolors.TwoSlopeNorm):  # ticks on both halves, the negative end included
+        ticks = [t for t in MaxNLocator(5).tick_values(0.0, norm.vmax) if t <= norm.vmax]
+        neg = [t for t in MaxNLocator(5).tick_values(norm.vmin, 0.0) if norm.vmin <= t < 0]
+        bar.set_ticks(neg + ticks if neg else [float(f"{norm.vmin:.2g}")] + ticks)
     if contours and kind != "symlog" and finite.size and min(np.shape(z)) > 1:  # sign: the colours show it
         if kind == "log":
             subs = (1.0,) if norm.vmax / norm.vmin > 1e3 else (1.0, 2.0, 5.0)
@@ -241,8 +248,107 @@ def map2d(ax, x, y, z, xlabel: str, ylabel: str, zlabel: str, log=None, *, xscal
     return mesh
 
 
-def _legend(*axes, **kwargs):
-    """One legend (on the last, top-most axes) holding the labelled lines of all ``axes``."""
+# Boundary styles of the validity limits on maps: (colour, line style, hatch of the broken side).
+BOUNDARY_STYLES = (("k", "-", "/"), ("C3", "--", "\\"), ("magenta", "-.", "|"), ("C1", ":", "-"),
+                   ("w", "-", "x"), ("C0", "--", "."), ("0.5", "-.", "+"))
+
+
+def limit_boundaries(ax, x, y, ratios: dict, *, styles=BOUNDARY_STYLES):
+    """Draw each validity limit's boundary, value / bound = 1, on a map over (x, y), the broken side
+    (ratio > 1) hatched; ``ratios``: {name: (len(y), len(x)) array}. Returns (handles for a legend,
+    names of the limits broken at every point, which have no boundary to draw)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles, everywhere = [], []
+    k = 0
+    for name, r in ratios.items():
+        r = np.asarray(r, dtype=float)
+        ok = np.isfinite(r)
+        if ok.any() and np.all(r[ok] > 1.0):
+            everywhere.append(name)
+            continue
+        if not (ok.any() and np.any(r[ok] > 1.0)) or min(r.shape) < 2:
+            continue
+        colour, ls, hatch = styles[k % len(styles)]
+        k += 1
+        filled = ax.contourf(x, y, np.where(ok, r, np.nan), levels=[1.0, np.inf], colors="none", hatches=[hatch])
+        filled.set_edgecolor(colour)
+        filled.set_linewidth(0.0)
+        ax.contour(x, y, r, levels=[1.0], colors=[colour], linestyles=[ls], linewidths=1.6)
+        handles.append((Line2D([], [], color=colour, ls=ls, lw=1.6), Patch(facecolor="none", edgecolor=colour,
+                                                                             hatch=hatch, lw=0.0)))
+        handles[-1] = (handles[-1], f"{name.replace('_', ' ')} limit (hatched: broken)")
+    return handles, everywhere
+
+
+def sweep_limit_ratios(ds, x: str, y: str) -> dict:
+    """{limit name: (y, x) value / bound} of a sweep dataset's validity limits that apply to its
+    variants (those the ``limits_broken`` bitmask flags somewhere; a limit that does not apply, as
+    the amplifier voltage of a modelled amplifier, is never flagged)."""
+    names = ds["limits_broken"].attrs["flag_meanings"].split()
+    masks = np.asarray(ds["limits_broken"].attrs["flag_masks"])
+    bits = ds["limits_broken"].transpose(y, x).values.astype(int)
+    return {n: ds[f"limit_{n}"].transpose(y, x).values for n, m in zip(names, masks) if np.any(bits & int(m))}
+
+
+def sweep_axis(ds, name: str):
+    """(values, axis label) of a sweep coordinate: its long name (to the first parenthesis) and unit,
+    lengths in nm / µm / mm."""
+    unit = ds[name].attrs.get("units", "1")
+    values = np.asarray(ds[name].values, dtype=float)
+    if unit == "m":
+        values, unit = length_axis(values)
+    quantity = ds[name].attrs.get("long_name", name).split(" (")[0]
+    return values, label(quantity, unit)
+
+
+def sweep_maps(ds, x: str, y: str, *, xscale="linear", yscale="linear", axes=None, limits: bool = True,
+               frequency: str | None = None, contours: bool = True, mark: dict | None = None):
+    """Steady-step and mean-speed maps of a 2-D sweep dataset over its grid coordinates ``x``, ``y``:
+    variants whose status is not ok are grey (and crossed), the validity limits that apply are drawn
+    as boundaries (``limit_boundaries``; the ones broken at every point are named in the legend).
+    ``axes``: two axes (default a new 1 x 2 figure); ``frequency``: text for the speed panel's title
+    (say "10 Hz" for a map at one frequency, where speed = step x f); ``contours``: labelled value
+    contours (``map2d``); ``mark``: {"label": ..., x: value, y: value} (SI) marks one design, a star.
+    Returns (fig, axes)."""
+    from matplotlib.patches import Patch
+
+    if axes is None:
+        fig, axes = figure(1, 2, panel=(5.6, 4.4))
+    fig = axes[0].get_figure()
+    ok = ds.status == 0
+    bad = (~ok).transpose(y, x).values
+    xv, xl = sweep_axis(ds, x)
+    yv, yl = sweep_axis(ds, y)
+    step, step_unit = length_axis(ds["steady_step"].where(ok).transpose(y, x).values)
+    speed, speed_unit = scaled(ds["mean_velocity"].where(ok).transpose(y, x).values, "m/s")
+    ratios = sweep_limit_ratios(ds, x, y) if limits else {}
+    speed_title = "mean speed" + (f" at {frequency}" if frequency else "")
+    handles, everywhere = [], []
+    for ax, data, title, unit in ((axes[0], step, "steady step", step_unit), (axes[1], speed, speed_title, speed_unit)):
+        map2d(ax, xv, yv, data, xl, yl, label(title.split(" at ")[0], unit), title=title, xscale=xscale,
+              yscale=yscale, contours=contours)
+        if mark is not None:  # in the axes' units: the coordinate's scaling
+            sx, sy = (float(ds[c].values[-1]) / float(v[-1]) for c, v in ((x, xv), (y, yv)))
+            ax.plot([mark[x] / sx], [mark[y] / sy], "*", color="w", mec="k", ms=13, label=mark.get("label", "design"))
+        if bad.any():
+            xx, yy = np.meshgrid(xv, yv)
+            ax.plot(xx[bad], yy[bad], "kx", ms=5, label="status not ok (no stick-slip or failed): grey")
+        handles, everywhere = limit_boundaries(ax, xv, yv, ratios)
+    entries = [h for h in handles] + [(ln, ln.get_label()) for ln in axes[0].get_lines()]
+    if everywhere:
+        entries.append((Patch(facecolor="none", edgecolor="none"),
+                        "broken at every point: " + ", ".join(n.replace("_", " ") for n in everywhere)))
+    if entries:
+        fig.legend([h for h, _ in entries], [t for _, t in entries], loc="outside lower center",
+                   ncols=min(len(entries), 3), frameon=False, fontsize=8)
+    return fig, axes
+
+
+def legend(*axes, **kwargs):
+    """One legend (on the last, top-most axes) holding the labelled lines of all ``axes`` (a plot and
+    its twin axes, say); keywords go to ``Axes.legend``."""
     handles, labels = [], []
     for a in axes:
         h, lb = a.get_legend_handles_labels()
@@ -286,7 +392,7 @@ def trajectory(ax, t, x, current=None, *, name: str = "slider", unit: str | None
         twin.grid(False)
     # Below the axes: a legend inside would hide part of a saw-tooth whatever its place.
     n = len(ax.get_lines()) + (len(twin.get_lines()) if twin is not None else 0)
-    _legend(ax, *([twin] if twin is not None else []), loc="upper center", bbox_to_anchor=(0.5, -0.13),
+    legend(ax, *([twin] if twin is not None else []), loc="upper center", bbox_to_anchor=(0.5, -0.13),
             ncols=min(n, 4), frameon=False)
     return twin
 

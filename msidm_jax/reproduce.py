@@ -20,7 +20,7 @@ import numpy as np
 
 from ._validation import atomic_write, check_writable
 
-__all__ = ["reproduce", "PAPER"]
+__all__ = ["reproduce", "PAPER", "mechanism_verdict"]
 
 # The numbers the paper reports (section 5 and the conclusions).
 PAPER = dict(step_min=0.78e-6, step_max=12.7e-6, current_min=0.4, current_max=4.0, frequency=10.0,
@@ -98,7 +98,7 @@ def reproduce(out_dir="reproduce", *, preset="zhao2018", quick=False, progress=N
     scan_ideal = scans["ideal current source"]
     scan_rigid = scans["rigid bristles (no presliding dynamics)"]
     f_max = max_working_frequency(scan)
-    verdict = _mechanism_verdict(scan_ideal, scan_rigid)
+    verdict = mechanism_verdict(scan_ideal, scan_rigid)
     bar.update()
     bar.set_postfix_str("identifiability and sensitivities")
     problem = paper_problem(design)
@@ -159,8 +159,9 @@ def reproduce(out_dir="reproduce", *, preset="zhao2018", quick=False, progress=N
     return report
 
 
-def _mechanism_verdict(scan_ideal, scan_rigid) -> str:
-    """Which mechanism ends stick-slip, from the scans with each switched off."""
+def mechanism_verdict(scan_ideal, scan_rigid) -> str:
+    """Which mechanism ends stick-slip, from the frequency scans (``calibrate.run.mechanism_summary``)
+    with the amplifier (an ideal current source) and the bristle dynamics (rigid bristles) each switched off."""
     from .calibrate.fit import max_working_frequency
 
     lost_ideal, lost_rigid = bool(np.any(scan_ideal["status"] == 4)), bool(np.any(scan_rigid["status"] == 4))

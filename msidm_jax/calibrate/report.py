@@ -50,10 +50,14 @@ def write_preset(path, result, *, name: str, description: str, source: str, base
     atomic_write(Path(path), lambda tmp: tmp.write_bytes(("\n".join(lines) + "\n").encode()))
 
 
-def plot_identifiability(path, result, ident):
+def plot_identifiability(path, result, ident, *, close: bool = True):
+    """identifiability.png: the singular values of the residuals' Jacobian (in log parameters) with
+    their directions, and the objective's profile along each parameter; returns the figure (left
+    open with ``close=False``, as a notebook shows it)."""
     from .. import plotting
 
     plt = plotting.pyplot()
+    plt.rcParams.update(plotting.STYLE)
     from matplotlib.ticker import NullFormatter
 
     names = [p.name.split(".")[-1] for p in result.problem.parameters]
@@ -68,7 +72,8 @@ def plot_identifiability(path, result, ident):
     ax.set_xticks(range(len(sv)))
     ax.set_xticklabels([f"s{k + 1}\n" + _direction_text(ident["directions"][k], names, top=2) for k in range(len(sv))],
                        fontsize=7)
-    ax.set_ylabel("singular value (1)")
+    ax.set_ylabel(plotting.label("singular value", "1"))
+    ax.set_xlabel(plotting.label("direction in log-parameter space (its two largest weights)", "1"))
     ax.set_title("Jacobian of the data residuals in log parameters: small values = combinations the data do not pin")
     for j in range(n):
         a = fig.add_subplot(rows, cols, cols + 1 + j)
@@ -80,14 +85,15 @@ def plot_identifiability(path, result, ident):
         a.xaxis.set_minor_formatter(NullFormatter())  # minor labels collide on short log ranges
         a.set_yscale("log")
         p = result.problem.parameters[j]
-        a.set_xlabel(f"{names[j]} ({p.unit})", fontsize=8)
-        a.set_ylabel("objective (1)", fontsize=8)
+        a.set_xlabel(plotting.label(names[j], p.unit), fontsize=8)
+        a.set_ylabel(plotting.label("objective", "1"), fontsize=8)
         a.tick_params(labelsize=7)
         if j == 0:
             a.legend(fontsize=7)
     fig.suptitle("Identifiability at the calibrated optimum: objective 0.5 |residuals|^2 along each parameter "
                  "(others fixed)", fontsize=9)
-    plotting.savefig(fig, path)
+    plotting.savefig(fig, path, close=close)
+    return fig
 
 
 def _direction_text(v, names, top=3):
