@@ -150,14 +150,14 @@ def linthresh(values) -> float:
     return 10.0 ** math.floor(math.log10(max(np.percentile(nz, 5), nz.max() * 1e-4)))
 
 
-def plain_log_ticks(axis, values):
-    """On a log axis spanning at most 2 decades: ticks at 1, 2, 5 x 10^k written as plain numbers
-    (the default labels every minor tick in scientific notation, and they overlap)."""
+def plain_log_ticks(axis, values, decades: float = 2.0):
+    """On a log axis spanning at most ``decades`` decades: ticks at 1, 2, 5 x 10^k written as plain
+    numbers (the default labels every minor tick in scientific notation, and they overlap)."""
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v) & (v > 0)]
-    if v.size and v.max() <= 100 * v.min():
+    if v.size and v.max() <= 10.0 ** decades * v.min():
         axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
         axis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
         axis.set_minor_formatter(NullFormatter())
@@ -222,6 +222,8 @@ def map2d(ax, x, y, z, xlabel: str, ylabel: str, zlabel: str, log=None, *, xscal
     xe, ye = _edges(x, xscale == "log"), _edges(y, yscale == "log")
     mesh = ax.pcolormesh(xe, ye, z, norm=norm, cmap=cmap, shading="flat")
     bar = ax.get_figure().colorbar(mesh, ax=ax, label=zlabel)
+    if kind == "log":
+        plain_log_ticks(bar.ax.yaxis, [norm.vmin, norm.vmax], decades=3.0)
     if isinstance(norm, mcolors.TwoSlopeNorm):  # ticks on both halves, the negative end included
         ticks = [t for t in MaxNLocator(5).tick_values(0.0, norm.vmax) if t <= norm.vmax]
         neg = [t for t in MaxNLocator(5).tick_values(norm.vmin, 0.0) if norm.vmin <= t < 0]
@@ -304,13 +306,14 @@ def sweep_axis(ds, name: str):
 
 
 def sweep_maps(ds, x: str, y: str, *, xscale="linear", yscale="linear", axes=None, limits: bool = True,
-               frequency: str | None = None, contours: bool = True, mark: dict | None = None):
+               frequency: str | None = None, contours: bool = True, mark: dict | None = None, log=None):
     """Steady-step and mean-speed maps of a 2-D sweep dataset over its grid coordinates ``x``, ``y``:
     variants whose status is not ok are grey (and crossed), the validity limits that apply are drawn
     as boundaries (``limit_boundaries``; the ones broken at every point are named in the legend).
     ``axes``: two axes (default a new 1 x 2 figure); ``frequency``: text for the speed panel's title
     (say "10 Hz" for a map at one frequency, where speed = step x f); ``contours``: labelled value
-    contours (``map2d``); ``mark``: {"label": ..., x: value, y: value} (SI) marks one design, a star.
+    contours (``map2d``); ``mark``: {"label": ..., x: value, y: value} (SI) marks one design, a star;
+    ``log``: the colour scale (``map2d``: None chooses from the data).
     Returns (fig, axes)."""
     from matplotlib.patches import Patch
 
@@ -328,7 +331,7 @@ def sweep_maps(ds, x: str, y: str, *, xscale="linear", yscale="linear", axes=Non
     handles, everywhere = [], []
     for ax, data, title, unit in ((axes[0], step, "steady step", step_unit), (axes[1], speed, speed_title, speed_unit)):
         map2d(ax, xv, yv, data, xl, yl, label(title.split(" at ")[0], unit), title=title, xscale=xscale,
-              yscale=yscale, contours=contours)
+              yscale=yscale, contours=contours, log=log)
         if mark is not None:  # in the axes' units: the coordinate's scaling
             sx, sy = (float(ds[c].values[-1]) / float(v[-1]) for c, v in ((x, xv), (y, yv)))
             ax.plot([mark[x] / sx], [mark[y] / sy], "*", color="w", mec="k", ms=13, label=mark.get("label", "design"))
@@ -346,6 +349,20 @@ def sweep_maps(ds, x: str, y: str, *, xscale="linear", yscale="linear", axes=Non
     return fig, axes
 
 
+def figure_legend(fig, *axes, **kwargs):
+    """One legend below the figure for panels that plot the same lines: the labelled lines of
+    ``axes`` (a panel and its twin, say), each label once; keywords go to ``Figure.legend``."""
+    seen = {}
+    for a in axes:
+        for h, lb in zip(*a.get_legend_handles_labels()):
+            seen.setdefault(lb, h)
+    if seen:
+        kwargs.setdefault("loc", "outside lower center")
+        kwargs.setdefault("ncols", min(len(seen), 4))
+        kwargs.setdefault("frameon", False)
+        fig.legend(list(seen.values()), list(seen), **kwargs)
+
+
 def legend(*axes, **kwargs):
     """One legend (on the last, top-most axes) holding the labelled lines of all ``axes`` (a plot and
     its twin axes, say); keywords go to ``Axes.legend``."""
@@ -360,14 +377,15 @@ def legend(*axes, **kwargs):
 
 
 def trajectory(ax, t, x, current=None, *, name: str = "slider", unit: str | None = None, rest_every=None,
-               twin=None):
+               twin=None, own_legend: bool = True):
     """Slider displacement ``x - x[0]`` (m) against time ``t`` (s) on ``ax``, in nm / µm / mm.
 
     ``current``: an array (A), or ``{label: array}``, drawn on a twin axis (``twin``, or a new
     one); ``rest_every=n`` marks the samples ``t[::n]``: the cycle boundaries (rest instants)
     between which the steps are measured. ``name``: the displacement's legend entry; ``unit``
     fixes the length unit (several calls on one axes). One legend, below the axes, holds every
-    line. Returns the twin axes (None without current).
+    line (``own_legend=False``: none, for panels that share one ``figure_legend``). Returns the twin
+    axes (None without current).
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -391,6 +409,8 @@ def trajectory(ax, t, x, current=None, *, name: str = "slider", unit: str | None
         twin.set_xlabel(ax.get_xlabel())  # hidden (twin x axis): every axes stays labelled
         twin.grid(False)
     # Below the axes: a legend inside would hide part of a saw-tooth whatever its place.
+    if not own_legend:
+        return twin
     n = len(ax.get_lines()) + (len(twin.get_lines()) if twin is not None else 0)
     legend(ax, *([twin] if twin is not None else []), loc="upper center", bbox_to_anchor=(0.5, -0.13),
             ncols=min(n, 4), frameon=False)

@@ -219,16 +219,6 @@ def _write_report(out, report, rows):
     atomic_write(out / "report.json", lambda tmp: tmp.write_bytes(json.dumps(report, indent=2, default=float).encode()))
 
 
-def _one_legend(fig, axes):
-    """Panels of the same lines share one legend, below the figure (a legend under each panel
-    squeezes the panels)."""
-    legends = [a.get_legend() for a in fig.axes if a.get_legend() is not None]
-    handles, labels = legends[0].legend_handles, [t.get_text() for t in legends[0].get_texts()]
-    for leg in legends:
-        leg.remove()
-    fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), frameon=False)
-
-
 def _figures(out, design, traj, currents, steps_i, slope, scan, scan_ideal, scan_rigid, f_max, fitres, ident, plotting):
     from .calibrate.report import plot_identifiability
 
@@ -237,10 +227,11 @@ def _figures(out, design, traj, currents, steps_i, slope, scan, scan_ideal, scan
     for ax, i in zip(np.ravel(axes), (0.4, 1.6, 3.2, 4.0)):
         s = traj[(i, 10.0)]
         samples = samples or (len(s.t) - 1) // len(s.steps)
-        plotting.trajectory(ax, s.t, s.slider_position, {"commanded current": s.current, "coil current": s.coil_current},
-                            rest_every=samples)
+        twin = plotting.trajectory(ax, s.t, s.slider_position, {"commanded current": s.current,
+                                                                "coil current": s.coil_current},
+                                   rest_every=samples, own_legend=False)
         ax.set_title(f"{i:g} A, 10 Hz: step {float(s.steady_step) * 1e6:.3g} µm")
-    _one_legend(fig, np.ravel(axes))
+    plotting.figure_legend(fig, ax, twin)
     fig.suptitle("Slider trajectories at 10 Hz (paper Fig. 6: 0.78 µm at 0.4 A, 12.7 µm at 4 A)")
     plotting.savefig(fig, out / "trajectories_10Hz.png")
 
@@ -258,11 +249,12 @@ def _figures(out, design, traj, currents, steps_i, slope, scan, scan_ideal, scan
     for ax, f in zip(axes, (20.0, 120.0)):
         s = traj[(4.0, f)]
         n = (len(s.t) - 1) // len(s.steps)
-        plotting.trajectory(ax, s.t, s.slider_position, {"commanded current": s.current, "coil current": s.coil_current},
-                            rest_every=n)
+        twin = plotting.trajectory(ax, s.t, s.slider_position, {"commanded current": s.current,
+                                                                "coil current": s.coil_current},
+                                   rest_every=n, own_legend=False)
         state = {0: "stick-slip", 3: "stick-slip, steps not settled", 4: "no stick-slip"}.get(int(s.status), "failed")
         ax.set_title(f"4 A, {f:g} Hz: {state}")
-    _one_legend(fig, np.ravel(axes))
+    plotting.figure_legend(fig, ax, twin)
     fig.suptitle("Trajectories at 20 and 120 Hz (paper Fig. 7: clear steps at 20 Hz, a straight line at 120 Hz)")
     plotting.savefig(fig, out / "trajectories_20_120Hz.png")
 

@@ -13,11 +13,12 @@
 # 4. the closed-form step of eq. 13 (rederived: an instant release against Coulomb friction)
 #    against the simulation.
 #
-# **Run time** on a 2-core laptop-class CPU: about 20 s at the small size (`MSIDM_SMALL=1`, as the
-# tests run it), about 40 s at full size; most of it is compiling the two simulators once.
+# **Run time** (2 CPU cores): about 30 s at the small size (`MSIDM_SMALL=1`, as the tests run it)
+# and at full size alike: most of it is compiling the simulator and the batch engine once.
 # Figures go to `MSIDM_FIG_DIR` (default `notebooks/figures`), one PNG each.
 
-# %% Parameters: the only cell to change (MSIDM_SMALL=1 selects the small size of the tests)
+# %% tags=["parameters"]
+# Parameters: the only cell to change. MSIDM_SMALL=1 selects the small size (as the tests run it).
 import os
 from pathlib import Path
 

@@ -19,12 +19,13 @@
 # value / bound = 1, hatched on the broken side; a limit broken over the whole map is named in the
 # legend instead.
 #
-# **Run time** (2 CPU cores): about 25 s at the small size (`MSIDM_SMALL=1`, 4 × 4 grids, 4 cycles,
-# as the tests run it) and about 4 minutes at full size (16 × 16 grids, 8 cycles). A sweep whose
-# file is already there is not recomputed. Set `JAX_COMPILATION_CACHE_DIR` to keep compiled
-# programs between runs. Figures go to `MSIDM_FIG_DIR` (default `notebooks/figures`).
+# **Run time** (2 CPU cores): about 45 s at the small size (`MSIDM_SMALL=1`, 4 × 4 grids, 4 cycles,
+# as the tests run it; 15 s with `JAX_COMPILATION_CACHE_DIR` set, which lets the five sweeps share
+# one compiled engine) and about 75 s at full size (16 × 16 grids, 8 cycles). A sweep whose file
+# is already there is not recomputed. Figures go to `MSIDM_FIG_DIR` (default `notebooks/figures`).
 
-# %% Parameters: the only cell to change (MSIDM_SMALL=1 selects the small size of the tests)
+# %% tags=["parameters"]
+# Parameters: the only cell to change. MSIDM_SMALL=1 selects the small size (as the tests run it).
 import os
 from pathlib import Path
 
@@ -111,14 +112,15 @@ show(ds, "mechanics.prestress_stiffness", "mechanics.preload", "Prestress (4 A, 
 # With `winding.mode = "geometry"` the turns are those of the wire that fit between the rod and
 # the housing bore, and the coil's resistance, the copper and the slider's mass follow. Thin wire
 # and a wide window give many turns: more field per ampere, but an inductance the amplifier's
-# 80 V cannot drive down fast enough, and a current density the coil cannot carry continuously.
+# 80 V cannot drive down fast enough (the step turns backward, blue), and a current density the
+# coil cannot carry continuously. The colour scale is linear here, centred on zero.
 
 # %%
 ds = study("coil", axis("winding.wire_diameter", 0.25e-3, 1.0e-3, "log") + "\n"
            + axis("housing.inner_diameter", 0.014, 0.032), base='"winding.mode" = "geometry"',
            title="wire diameter x housing bore, turns that fit")
 fig, axes = show(ds, "winding.wire_diameter", "housing.inner_diameter", "Coil wire and winding window "
-                 "(4 A, 10 Hz; white lines: the turns that fit)", "coil", xscale="log", contours=False)
+                 "(4 A, 10 Hz; dotted: the turns that fit)", "coil", xscale="log", log=False)
 # the turns that fit, over the step map
 xv, _ = plotting.sweep_axis(ds, "winding.wire_diameter")
 yv, _ = plotting.sweep_axis(ds, "housing.inner_diameter")
@@ -126,7 +128,8 @@ turns = ds.coil_turns.transpose("housing.inner_diameter", "winding.wire_diameter
 levels = [lv for lv in (200, 500, 1000, 2000, 5000, 10000) if turns.min() < lv < turns.max()]
 if levels and min(turns.shape) > 1:
     for ax in axes:
-        ax.clabel(ax.contour(xv, yv, turns, levels=levels, colors="w", linewidths=0.8), fontsize=7, fmt="N = %d")
+        ax.clabel(ax.contour(xv, yv, turns, levels=levels, colors="k", linestyles=":", linewidths=1.0),
+                  fontsize=7, fmt="N = %d")
 plotting.savefig(fig, FIG_DIR / "02_coil.png", close=False)
 
 # %% [markdown]

@@ -12,15 +12,16 @@
 # 3. what the speed costs: the resolution–speed and resolution–load (stall load) trade-off curves,
 #    from one sweep of the same two parameters (the batch engine), with the axial load as a third.
 #
-# The counter mass is bounded at 0.6 kg, below the mass where the 500 N preload stops holding the
-# rod on it (notebook 02, mass-ratio map); the validity limits are not in the loss here (each costs
-# one more simulation per step) but are checked on the result.
+# The validity limits are left out of the loss here (`[limits] validity = false`: each would cost
+# one more simulation per Adam step) and checked on the result instead, in section 3, which shows
+# what that costs.
 #
-# **Run time** (2 CPU cores): about 70 s at the small size (`MSIDM_SMALL=1`: 2 starts × 3 Adam
-# steps, as the tests run it; most of it compiling the gradient) and about 8 minutes at full size
+# **Run time** (2 CPU cores): about 60 s at the small size (`MSIDM_SMALL=1`: 2 starts × 3 Adam
+# steps, as the tests run it; half of it compiling the gradient) and about 2 minutes at full size
 # (4 starts × 40 steps). Figures go to `MSIDM_FIG_DIR` (default `notebooks/figures`).
 
-# %% Parameters: the only cell to change (MSIDM_SMALL=1 selects the small size of the tests)
+# %% tags=["parameters"]
+# Parameters: the only cell to change. MSIDM_SMALL=1 selects the small size (as the tests run it).
 import os
 from pathlib import Path
 
@@ -137,12 +138,14 @@ unit = plotting.length_axis(np.concatenate([s.slider_position - s.slider_positio
 fig, axes = plotting.figure(1, 2, panel=(5.6, 4.0), sharey=True)
 for k, (ax, name) in enumerate(zip(axes, ("baseline (zhao2018)", "optimized"))):
     s = sims[k]
-    plotting.trajectory(ax, s.t, s.slider_position, {"coil current": s.coil_current}, rest_every=SAMPLES, unit=unit)
+    twin = plotting.trajectory(ax, s.t, s.slider_position, {"coil current": s.coil_current}, rest_every=SAMPLES,
+                               unit=unit, own_legend=False)
     d = (baseline, optimized)[k]
     ax.set_title(f"{name}: m = {float(d.mechanics.counter_mass):.3g} kg, K_p = "
                  f"{float(d.mechanics.prestress_stiffness):.3g} N/m\nsteady step {s.steady_step * 1e6:.3g} µm, "
                  f"{s.mean_velocity * 1e6:.3g} µm/s ({mj.STATUS_MESSAGES[int(s.status)].split(':')[0]})",
                  loc="left", fontsize=9)
+plotting.figure_legend(fig, ax, twin)
 fig.suptitle(f"Trajectories at 4 A, {FREQ:g} Hz")
 plotting.savefig(fig, FIG_DIR / "03_trajectories.png", close=False)
 
@@ -199,9 +202,19 @@ assert np.all(np.isfinite(stall)), stall
 n_curve = len(masses) * len(STIFFNESSES)
 marks = {name: dict(resolution=resolution[n_curve + k], speed=speed_fast[n_curve + k], stall=stall[n_curve + k],
                     broken=bool(new_broken[n_curve + k])) for k, name in enumerate(designs)}
-for name, m in marks.items():
+need = ds.preload_needed.values.reshape(len(points), per)  # N, to keep the rod on the counter mass
+for k, (name, m) in enumerate(marks.items()):
     print(f"{name}: resolution {m['resolution'] * 1e6:.3g} µm, speed {m['speed'] * 1e6:.4g} µm/s, stall load "
-          f"{m['stall']:.3g} N, breaks a further limit: {m['broken']}")
+          f"{m['stall']:.3g} N, breaks a further limit: {m['broken']}; preload needed "
+          f"{need[n_curve + k].max():.0f} N (assumed {float(baseline.mechanics.preload):.0f} N)")
+
+# %% [markdown]
+# The optimizer's design sits near the corner of its box (the heaviest counter mass, the softest
+# spring). If it breaks the rod-contact limit (printed above: the preload it needs against the
+# 500 N assumed), the limit left out of the loss is the reason: raise the preload (it changes no
+# dynamics, only the limits; 10–15 MPa on the Φ8 mm rod is within Terfenol-D's usual range) or keep
+# the limit in the loss (`validity = ["rod_contact"]`), which would stop the optimizer at the
+# boundary.
 
 # %%
 shape = (len(STIFFNESSES), len(masses))

@@ -13,12 +13,13 @@
 # 5. the identifiability of the calibration: which of the fitted values the paper's four results
 #    pin down.
 #
-# **Run time** (2 CPU cores): about 60 s at the small size (`MSIDM_SMALL=1`: 8 frequencies, the
-# identifiability of 2 of the 8 fitted values, as the tests run it) and about 12 minutes at full
+# **Run time** (2 CPU cores): about 70 s at the small size (`MSIDM_SMALL=1`: 8 frequencies, the
+# identifiability of 2 of the 8 fitted values, as the tests run it) and about 3.5 minutes at full
 # size (28 frequencies, all 8 values with 9-point profiles). Figures go to `MSIDM_FIG_DIR` (default
 # `notebooks/figures`).
 
-# %% Parameters: the only cell to change (MSIDM_SMALL=1 selects the small size of the tests)
+# %% tags=["parameters"]
+# Parameters: the only cell to change. MSIDM_SMALL=1 selects the small size (as the tests run it).
 import os
 from pathlib import Path
 
@@ -130,19 +131,23 @@ for k, v in mech.items():
 fig, axes = plotting.figure(2, 2, panel=(5.2, 3.6))
 for ax, i in zip(axes.ravel(), (0.4, 1.6, 3.2, 4.0)):
     s = traj[(i, 10.0)]
-    plotting.trajectory(ax, s.t, s.slider_position, {"commanded current": s.current, "coil current": s.coil_current},
-                        rest_every=SAMPLES)
+    twin = plotting.trajectory(ax, s.t, s.slider_position, {"commanded current": s.current,
+                                                            "coil current": s.coil_current},
+                               rest_every=SAMPLES, own_legend=False)
     ax.set_title(f"{i:g} A, 10 Hz: step {float(s.steady_step) * 1e6:.3g} µm", loc="left")
+plotting.figure_legend(fig, ax, twin)
 fig.suptitle("Trajectories at 10 Hz (paper Fig. 6: 0.78 µm at 0.4 A, 12.7 µm at 4 A)")
 plotting.savefig(fig, FIG_DIR / "04_trajectories_10Hz.png", close=False)
 
 fig, axes = plotting.figure(1, 2, panel=(5.4, 3.9))
 for ax, f in zip(axes, (20.0, 120.0)):
     s = traj[(4.0, f)]
-    plotting.trajectory(ax, s.t, s.slider_position, {"commanded current": s.current, "coil current": s.coil_current},
-                        rest_every=SAMPLES)
+    twin = plotting.trajectory(ax, s.t, s.slider_position, {"commanded current": s.current,
+                                                            "coil current": s.coil_current},
+                               rest_every=SAMPLES, own_legend=False)
     state = {0: "stick-slip", 3: "stick-slip, steps not settled", 4: "no stick-slip"}.get(int(s.status), "failed")
     ax.set_title(f"4 A, {f:g} Hz: {state}", loc="left")
+plotting.figure_legend(fig, ax, twin)
 fig.suptitle("Trajectories at 20 and 120 Hz (paper Fig. 7: clear steps at 20 Hz, a straight line at 120 Hz)")
 plotting.savefig(fig, FIG_DIR / "04_trajectories_20_120Hz.png", close=False)
 
@@ -183,6 +188,7 @@ for a in (a1, a2, a3):
     plotting.plain_log_ticks(a.xaxis, freqs)
     a.set_xlabel(plotting.label("drive frequency", "Hz"))
 a2.set_yscale("log")
+plotting.plain_log_ticks(a2.yaxis, np.abs(np.concatenate([sc["speed"] for sc in scans.values()])) * 1e3)
 a1.set_ylabel(plotting.label("step per cycle (x: no stick-slip)", "µm"))
 a2.set_ylabel(plotting.label("mean speed", "mm/s"))
 a3.set_ylabel(plotting.label("stick margin", "1"))

@@ -11,11 +11,13 @@
 #    `[sample]` in a sweep configuration) of the parameters a build scatters, against the spread
 #    the elasticities predict to first order.
 #
-# **Run time** (2 CPU cores): about 25 s at the small size (`MSIDM_SMALL=1`: 16 random designs, as
-# the tests run it) and about 4 minutes at full size (512 designs). Figures go to `MSIDM_FIG_DIR`
+# **Run time** (2 CPU cores): about 45 s at the small size (`MSIDM_SMALL=1`: 16 random designs, as
+# the tests run it) and at full size (512 designs) alike: compiling the gradient and the engine is
+# most of it. Figures go to `MSIDM_FIG_DIR`
 # (default `notebooks/figures`).
 
-# %% Parameters: the only cell to change (MSIDM_SMALL=1 selects the small size of the tests)
+# %% tags=["parameters"]
+# Parameters: the only cell to change. MSIDM_SMALL=1 selects the small size (as the tests run it).
 import os
 from pathlib import Path
 

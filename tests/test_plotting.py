@@ -242,3 +242,80 @@ def test_optimize_progress_header_names_every_column():
 
     columns = [c.strip() for c in re.split(r"\s{2,}", progress_header(3).strip())]
     assert columns == ["iteration", "start 0 loss (–)", "start 1 loss (–)", "start 2 loss (–)", "elapsed (s)"]
+
+
+def test_limit_boundaries_hatch_the_broken_side_and_name_the_limits_broken_everywhere():
+    x, y = np.linspace(0.0, 1.0, 5), np.linspace(0.0, 2.0, 4)
+    xx, _ = np.meshgrid(x, y)
+    fig, ax = plotting.figure()
+    handles, everywhere = plotting.limit_boundaries(ax, x, y, {"rod_contact": 0.5 + xx, "coil_temperature": 2 + xx,
+                                                               "coil_window": 0.1 + 0 * xx})
+    assert everywhere == ["coil_temperature"]
+    assert [text for _, text in handles] == ["rod contact limit (hatched: broken)"]
+    filled = [c for c in ax.collections if any(getattr(c, "hatches", None) or [None])]
+    assert filled, "the broken side is hatched"
+
+
+def _sweep_dataset():
+    """A 2-D dataset shaped like msidm sweep's: coordinates with units, results, status and limits."""
+    import xarray as xr
+
+    m = np.geomspace(0.1, 1.0, 4)
+    k = np.geomspace(1e5, 1e7, 3)
+    mm, _ = np.meshgrid(m, k, indexing="ij")
+    step = 1e-6 * (1 + 10 * mm)
+    status = np.zeros(mm.shape, int)
+    status[-1, -1] = 4
+    contact = mm / 0.5  # broken above 0.5 kg
+    density = np.full(mm.shape, 2.0)  # broken everywhere
+    voltage = np.full(mm.shape, 3.0)  # > 1 but not a limit here: never flagged
+    broken = (contact > 1) * 1 + 32
+    coords = {"mechanics.counter_mass": ("mechanics.counter_mass", m, {"units": "kg", "long_name": "counter mass m"}),
+              "mechanics.prestress_stiffness": ("mechanics.prestress_stiffness", k,
+                                                {"units": "N/m", "long_name": "prestress spring stiffness K_p"})}
+    dims = ("mechanics.counter_mass", "mechanics.prestress_stiffness")
+    ds = xr.Dataset({"steady_step": (dims, step), "mean_velocity": (dims, 10 * step), "status": (dims, status),
+                     "limit_rod_contact": (dims, contact), "limit_coil_current_density": (dims, density),
+                     "limit_amplifier_voltage": (dims, voltage),
+                     "limits_broken": (dims, broken, {"flag_masks": np.array([1, 8, 32]),
+                                                      "flag_meanings": "rod_contact amplifier_voltage coil_current_density"})},
+                    coords={c: (d, v, a) for c, (d, v, a) in coords.items()})
+    return ds
+
+
+def test_sweep_maps_draw_step_and_speed_with_the_limits_that_apply():
+    ds = _sweep_dataset()
+    assert set(plotting.sweep_limit_ratios(ds, "mechanics.counter_mass", "mechanics.prestress_stiffness")) == \
+        {"rod_contact", "coil_current_density"}  # the amplifier voltage is never flagged: it does not apply
+    fig, axes = plotting.sweep_maps(ds, "mechanics.prestress_stiffness", "mechanics.counter_mass", xscale="log",
+                                    yscale="log", frequency="10 Hz",
+                                    mark={"label": "design", "mechanics.prestress_stiffness": 1e6,
+                                          "mechanics.counter_mass": 0.31})
+    step_ax, speed_ax = axes
+    for a in (step_ax, speed_ax):
+        assert_labelled(a)
+    assert step_ax.get_xlabel() == "prestress spring stiffness K_p (N/m)"
+    assert step_ax.get_ylabel() == "counter mass m (kg)"
+    assert speed_ax.get_title(loc="left") == "mean speed at 10 Hz"
+    bars = [a for a in fig.axes if hasattr(a, "_colorbar")]
+    assert [b.get_ylabel() for b in bars] == ["steady step (µm)", "mean speed (µm/s)"]
+    (legend,) = fig.legends
+    texts = [t.get_text() for t in legend.get_texts()]
+    assert "rod contact limit (hatched: broken)" in texts
+    assert "broken at every point: coil current density" in texts
+    assert "design" in texts and any(t.startswith("status not ok") for t in texts)
+    mesh = [c for c in step_ax.collections if type(c).__name__ == "QuadMesh"][0]
+    assert np.ma.count_masked(mesh.get_array()) == 1  # the variant without stick-slip: grey
+
+
+def test_panels_of_the_same_lines_share_one_figure_legend():
+    t = np.linspace(0.0, 0.2, 101)
+    fig, axes = plotting.figure(1, 2)
+    for ax in axes:
+        twin = plotting.trajectory(ax, t, 1e-6 * t, {"coil current": t, "commanded current": t}, rest_every=50,
+                                   own_legend=False)
+        assert ax.get_legend() is None and twin.get_legend() is None
+    plotting.figure_legend(fig, axes[-1], twin)
+    (legend,) = fig.legends
+    assert [x.get_text() for x in legend.get_texts()] == ["slider", "rest instants (steps measured between)",
+                                                          "coil current", "commanded current"]
