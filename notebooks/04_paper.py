@@ -14,7 +14,7 @@
 #    pin down.
 #
 # **Run time** (2 CPU cores): about 70 s at the small size (`MSIDM_SMALL=1`: 8 frequencies, the
-# identifiability of 2 of the 8 fitted values, as the tests run it) and about 3.5 minutes at full
+# identifiability of 2 of the 8 fitted values, as the tests run it) and about 4 minutes at full
 # size (28 frequencies, all 8 values with 9-point profiles). Figures go to `MSIDM_FIG_DIR` (default
 # `notebooks/figures`).
 
