@@ -21,10 +21,10 @@ def _true_design():
     return _params.set_params(_params.preset("zhao2018"), **TRUE)
 
 
-def _steps(design, currents, frequencies, n_cycles=5):
+def _steps(design, currents, frequencies, n_cycles=3):
     d = _params.set_params(broadcast_design(design, len(currents)),
                            **{"drive.current_max": jnp.asarray(currents), "drive.frequency": jnp.asarray(frequencies)})
-    r = jax.jit(lambda d: simulate_batch(d, n_cycles, n_transient=2, smooth=False))(d)
+    r = jax.jit(lambda d: simulate_batch(d, n_cycles, n_transient=1, smooth=False))(d)  # as --cycles 3
     assert np.all(np.asarray(r.status) == 0)
     return np.asarray(r.steady_step)
 
@@ -39,7 +39,7 @@ def test_step_table_fit_recovers_known_parameters(tmp_path):
     write_step_table(csv, StepData(current=currents, frequency=freqs, step=noisy, sigma=sigma),
                      comment="synthetic: zhao2018 with return permeability 45, prestress 2.2e6 N/m, 1 % noise")
     out = tmp_path / "fit"
-    assert main(["calibrate", "--data", str(csv), "--fit", *TRUE, "--starts", "1", "--cycles", "5",
+    assert main(["calibrate", "--data", str(csv), "--fit", *TRUE, "--starts", "1", "--cycles", "3",
                  "--out", str(out)]) == 0
     for name in ("preset.toml", "calibration.md", "calibration.json", "identifiability.png"):
         assert (out / name).stat().st_size > 0

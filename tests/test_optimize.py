@@ -229,7 +229,8 @@ PARETO = TINY.replace('goal = "maximize"\n', 'goal = "maximize"\n[[objective]]\n
 
 
 def test_pareto_parameters_csv_holds_every_design(tmp_path):
-    p = dataclasses.replace(op.parse_config(__import__("tomllib").loads(PARETO), "pareto.toml"), steps=1, starts=1)
+    p = dataclasses.replace(op.parse_config(__import__("tomllib").loads(PARETO), "pareto.toml"), steps=1, starts=1,
+                            verify=ob.Fidelity(n_cycles=2, n_transient=1))  # the files, not the numbers
     summary = op.run_problem(p, str(tmp_path), log=None)
     assert len(summary["optimized"]) == 2
     rows = [r.split(",") for r in (tmp_path / "parameters.csv").read_text().splitlines()]
