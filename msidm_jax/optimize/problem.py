@@ -192,7 +192,7 @@ class Problem:
         sizes = sorted(_winding.IEC60317)
         below = [n for n in sizes if n <= d * (1 + 1e-9)]
         above = [n for n in sizes if n >= d * (1 - 1e-9)]
-        nominal = sorted({n for n in (below[-1:] + above[:1])}) or [min(sizes, key=lambda n: abs(math.log(n / d)))]
+        nominal = sorted(set(below[-1:] + above[:1]))  # one size if d is one or lies outside the table
         out = []
         for n in nominal:
             bare, build = _winding.iec60317_wire(n, 1)

@@ -189,6 +189,12 @@ def verify_limits(problem: Problem, design) -> dict:
             "broken": [r["name"] for r in rows if r["enforced"] and r["ratio"] > 1.0]}
 
 
+def constraint_met(term, value) -> bool:
+    """A metric constraint's verified value within its bounds (relative slack 1e-9)."""
+    return bool((term.minimum is None or value >= term.minimum * (1 - 1e-9))
+                and (term.maximum is None or value <= term.maximum * (1 + 1e-9)))
+
+
 def verified_score(problem: Problem, design, weights):
     """(violations, loss) of a design at the verification fidelity: the metric constraints not met
     plus the enforced validity limits broken, and the weighted objective terms plus penalties."""
@@ -199,8 +205,7 @@ def verified_score(problem: Problem, design, weights):
     loss = sum(float(w) * t.weight * float(objective_term(t, v))
                for w, t, v in zip(weights, problem.objectives, values[:n_obj]))
     loss += sum(float(penalty(t, v)) for t, v in zip(problem.constraints, values[n_obj:]))
-    unmet = sum(not ((t.minimum is None or v >= t.minimum * (1 - 1e-9)) and (t.maximum is None or v <= t.maximum * (1 + 1e-9)))
-                for t, v in zip(problem.constraints, values[n_obj:]))
+    unmet = sum(not constraint_met(t, v) for t, v in zip(problem.constraints, values[n_obj:]))
     return unmet + len(verify_limits(problem, design)["broken"]), loss
 
 
@@ -275,10 +280,7 @@ def run_problem(problem: Problem, out_dir: str, *, log=print) -> dict:
         "optimized": [],
     }
     for k, (i, d) in enumerate(zip(picks, designs)):
-        cons_ok = []
-        for t, v in zip(problem.constraints, terms_v[k][len(problem.objectives):]):
-            ok = (t.minimum is None or v >= t.minimum * (1 - 1e-9)) and (t.maximum is None or v <= t.maximum * (1 + 1e-9))
-            cons_ok.append(bool(ok))
+        cons_ok = [constraint_met(t, v) for t, v in zip(problem.constraints, terms_v[k][len(problem.objectives):])]
         summary["optimized"].append({
             "start": int(i), "weights": [float(x) for x in res.weights[i]],
             "optimizer_loss": float(res.best_loss[i]),
