@@ -23,7 +23,7 @@ from .._friction import critical_damping
 from .._params import get_param, set_params
 
 __all__ = ["FitParameter", "StepTarget", "StickSlip", "TrajectoryTarget", "Targets", "Problem", "PARAMETERS", "PAPER_TARGETS",
-           "BRISTLE_DAMPING_RATIO", "to_values", "from_values", "design_of", "stick_margin"]
+           "BRISTLE_DAMPING_RATIO", "to_values", "from_values", "design_of", "with_fitted", "stick_margin"]
 
 # A pseudo-parameter: the bristle damping sigma1 as a fraction of critical damping 2 sqrt(sigma0 M).
 BRISTLE_DAMPING_RATIO = "friction.bristle_damping_ratio"
@@ -194,19 +194,25 @@ def current_values(problem: Problem, design=None):
     return np.array(out)
 
 
-def design_of(problem: Problem, values):
-    """The base design with the fitted parameters set (values as from ``to_values``; leaves may be batched)."""
+def with_fitted(design, names, values):
+    """``design`` with the fitted parameters ``names`` set to ``values`` (leaves may be batched);
+    the damping-ratio pseudo-parameter sets friction.bristle_damping after the others."""
     updates = {}
     ratio = None
-    for p, v in zip(problem.parameters, values):
-        if p.name == BRISTLE_DAMPING_RATIO:
+    for name, v in zip(names, values):
+        if name == BRISTLE_DAMPING_RATIO:
             ratio = v
         else:
-            updates[p.name] = v
-    d = set_params(problem.base, **updates)
+            updates[name] = v
+    d = set_params(design, **updates)
     if ratio is not None:
         d = set_params(d, **{"friction.bristle_damping": ratio * critical_damping(d)})
     return d
+
+
+def design_of(problem: Problem, values):
+    """The base design with the fitted parameters set (values as from ``to_values``; leaves may be batched)."""
+    return with_fitted(problem.base, problem.names, values)
 
 
 def condition_designs(problem: Problem, values):

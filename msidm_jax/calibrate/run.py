@@ -62,13 +62,16 @@ def data_problem(data, base, fit_names=DEFAULT_DATA_FIT, n_cycles: int = 8) -> P
 
 
 def run_calibration(problem: Problem, out_dir, *, starts: int = 4, seed: int = 0, preset_name="calibrated",
-                    description="", log=print, frequency_scan=True):
-    """Fit, analyse identifiability, write preset.toml, calibration.md/.json and identifiability.png."""
+                    description="", log=print, frequency_scan=True, n_draws: int = 1000):
+    """Fit, analyse identifiability, write preset.toml, posterior.json (``n_draws`` draws of the
+    Laplace approximation, ``calibrate.posterior``), calibration.md/.json and identifiability.png."""
+    from . import posterior
     from .fit import fit, identifiability
     from .report import plot_identifiability, write_preset, write_report
 
     out = Path(out_dir)
-    for name in ("preset.toml", "calibration.md", "calibration.json", "identifiability.png", "starts.json"):
+    for name in ("preset.toml", "posterior.json", "calibration.md", "calibration.json", "identifiability.png",
+                 "starts.json"):
         check_writable(out / name, make_parents=True)  # before anything is computed
     log(f"msidm calibrate: {len(problem.parameters)} parameters ({', '.join(problem.names)}), "
         f"{starts} Levenberg-Marquardt starts")
@@ -83,13 +86,16 @@ def run_calibration(problem: Problem, out_dir, *, starts: int = 4, seed: int = 0
                  source=f"msidm calibrate to {problem.targets.name or 'data'}", static=static)
     log(f"msidm calibrate: wrote {out / 'preset.toml'}; identifiability (Jacobian and profiles at the optimum)")
     ident = identifiability(result)
+    post = posterior.laplace(result, ident, n_draws=n_draws, seed=seed)
+    posterior.save(out / "posterior.json", post)
+    log(f"msidm calibrate: wrote {out / 'posterior.json'} ({post.n_draws} draws of the Laplace approximation)")
     extra = {}
     if frequency_scan:
         extra.update(mechanism_summary(result.design, log=log)[0])
     write_report(out, result, ident, extra)
     plot_identifiability(out / "identifiability.png", result, ident)
     log(f"msidm calibrate: wrote preset.toml, calibration.md, calibration.json, identifiability.png to {out}")
-    return result, ident, extra
+    return result, ident, extra, post
 
 
 SCAN_FREQUENCIES = tuple(float(f) for f in np.round(np.geomspace(10.0, 200.0, 28), 2))

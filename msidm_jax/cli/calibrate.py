@@ -4,7 +4,7 @@
     msidm calibrate --data FILE.csv [--preset P] [--fit NAME ...] [--out DIR]
 
 Writes DIR/preset.toml (usable as ``--preset DIR/preset.toml`` by every command),
-calibration.md, calibration.json and identifiability.png (docs/calibration.md).
+DIR/posterior.json (draws of the fitted values, ``calibrate.posterior``), calibration.md, calibration.json and identifiability.png (docs/calibration.md).
 """
 
 from __future__ import annotations
@@ -32,6 +32,9 @@ def add_parser(sub):
                         "as start-up (default 8)")
     c.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
                    help="random seed of the starts after the first (default 0)")
+    c.add_argument("--draws", type=positive_int, default=1000, metavar="N",
+                   help="draws of the posterior (Laplace approximation at the optimum) written to DIR/posterior.json, "
+                        "which --posterior options read (default 1000)")
     c.add_argument("--out", default="calibration", metavar="DIR", help="output folder (default ./calibration)")
     c.set_defaults(func=cmd_calibrate)
     return c
@@ -63,8 +66,8 @@ def cmd_calibrate(args):
             raise UserError(str(exc)) from None
         name, description = "calibrated", f"{args.preset or 'zhao2018'} calibrated to {args.data}"
     lines = []
-    result, _, _ = run.run_calibration(problem, args.out, starts=args.starts, seed=args.seed, preset_name=name,
-                        description=description, frequency_scan=args.data is None,
+    result, _, _, _ = run.run_calibration(problem, args.out, starts=args.starts, seed=args.seed, preset_name=name,
+                        description=description, frequency_scan=args.data is None, n_draws=args.draws,
                         log=calibration_log(args.progress, args.quiet, lines))
     if args.quiet and lines:
         print(lines[-1])  # the last line of the log: what was written where

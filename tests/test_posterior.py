@@ -1,0 +1,78 @@
+"""The calibration's posterior (calibrate.posterior): the Laplace algebra, the truncation to the
+ranges, the file round trip, and the shipped zhao2018 posterior as lanes of designs."""
+
+import types
+
+import numpy as np
+import pytest
+
+from msidm_jax import get_param, preset
+from msidm_jax.calibrate import posterior
+from msidm_jax.calibrate.problem import BRISTLE_DAMPING_RATIO, PARAMETERS
+
+
+def fake_result(names, values, jac):
+    params = tuple(PARAMETERS[n] for n in names)
+    problem = types.SimpleNamespace(parameters=params, names=tuple(names), targets=types.SimpleNamespace(name="synthetic"))
+    result = types.SimpleNamespace(problem=problem, values=np.asarray(values, float), data_cost=0.0)
+    sv = np.linalg.svd(jac, compute_uv=False)
+    return result, dict(jacobian=np.asarray(jac, float), singular_values=sv)
+
+
+def test_laplace_covariance_is_data_plus_prior_precision():
+    names = ["coil.resistance", "mechanics.rod_damping"]
+    jac = np.array([[40.0, 0.0], [0.0, 0.0], [10.0, 0.0]])  # the data see only the first log-value
+    result, ident = fake_result(names, [4.0, 500.0], jac)
+    post = posterior.laplace(result, ident, n_draws=20000, seed=3)
+    lo = np.array([PARAMETERS[n].lo for n in names])
+    hi = np.array([PARAMETERS[n].hi for n in names])
+    s0 = np.log(hi / lo) / 4
+    expected = np.linalg.inv(jac.T @ jac + np.diag(1 / s0 ** 2))
+    np.testing.assert_allclose(post.cov_log, expected, rtol=1e-12)
+    # the pinned direction shrinks to ~1/|J column|, the unseen one keeps the prior's width
+    assert post.sd_log()[0] == pytest.approx(1 / np.hypot(40, 10), rel=1e-3)
+    assert post.sd_log()[1] == pytest.approx(s0[1], rel=1e-12)
+    # draws: centred on the optimum, with the covariance (the pinned direction is far from the bounds)
+    logd = np.log(post.draws)
+    assert np.all((post.draws >= lo) & (post.draws <= hi))
+    assert np.mean(logd[:, 0]) == pytest.approx(np.log(4.0), abs=4 * post.sd_log()[0] / np.sqrt(20000))
+    assert np.std(logd[:, 0]) == pytest.approx(post.sd_log()[0], rel=0.03)
+    # the unseen direction is truncated at the range (+-2 prior sigma about the midpoint): ~5 % redrawn
+    assert 0.02 < post.diagnostics["redrawn_fraction"] < 0.12
+
+
+def test_save_load_round_trip_and_errors(tmp_path):
+    post = posterior.preset_posterior("zhao2018")
+    path = tmp_path / "p.json"
+    posterior.save(path, post)
+    back = posterior.load(path)
+    assert back.names == post.names and back.method == "laplace"
+    np.testing.assert_array_equal(back.draws, post.draws)
+    np.testing.assert_array_equal(back.cov_log, post.cov_log)
+    (tmp_path / "bad.json").write_text('{"format": "other"}')
+    with pytest.raises(ValueError, match="format"):
+        posterior.load(tmp_path / "bad.json")
+    with pytest.raises(FileNotFoundError, match="posterior file"):
+        posterior.load(tmp_path / "missing.json")
+    with pytest.raises(ValueError, match="no shipped posterior"):
+        posterior.preset_posterior("paper")
+
+
+def test_shipped_zhao2018_posterior_as_lanes():
+    post = posterior.preset_posterior("zhao2018")
+    base = preset("zhao2018")
+    assert post.n_draws == 1000 and set(post.names) == set(PARAMETERS)
+    # the optimum is the preset's values; the three data directions pin the return permeability best
+    assert post.optimum[post.names.index("coil.resistance")] == pytest.approx(float(base.coil.resistance), rel=1e-6)
+    assert np.argmin(post.sd_log()) == post.names.index("coil.return_permeability")
+    assert np.all((post.draws >= post.lo) & (post.draws <= post.hi))
+    d = posterior.posterior_designs(base, post, n=7, seed=1)
+    sub = post.subset(7, seed=1)
+    np.testing.assert_allclose(np.asarray(d.coil.resistance), sub.draws[:, post.names.index("coil.resistance")])
+    # the damping ratio sets sigma1 from each draw's own bristle stiffness
+    k = np.asarray(get_param(d, "friction.bristle_stiffness"))
+    c = np.asarray(get_param(d, "friction.bristle_damping"))
+    ratio = sub.draws[:, post.names.index(BRISTLE_DAMPING_RATIO)]
+    np.testing.assert_allclose(c, ratio * 2 * np.sqrt(k * float(base.mechanics.slider_mass)), rtol=1e-12)
+    # what is not fitted stays the design's
+    np.testing.assert_allclose(np.asarray(d.drive.frequency), float(base.drive.frequency))
