@@ -59,8 +59,10 @@ def group_design(waveform, arrangement, values):
 
 @functools.cache
 def reference(waveform, arrangement):
-    return jax.jit(jax.vmap(lambda d: mj.simulate(d, N_CYCLES, samples_per_cycle=1, n_transient=N_TRANSIENT,
-                                                  rtol=1e-10, atol=1e-14, atol_velocity=1e-10)))
+    # one design after another (lax.map), not vmapped: a vmapped adaptive solve steps every design
+    # until the slowest finishes (16 designs: 3.9 s vmapped, 0.7 s mapped, same steps to 1e-7)
+    return jax.jit(lambda ds: jax.lax.map(lambda d: mj.simulate(d, N_CYCLES, samples_per_cycle=1, n_transient=N_TRANSIENT,
+                                                                rtol=1e-10, atol=1e-14, atol_velocity=1e-10), ds))
 
 
 @functools.cache
