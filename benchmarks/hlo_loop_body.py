@@ -6,9 +6,10 @@ the while loop's body, its kernels and the bytes its instructions write per iter
 Compiles the benchmark's program (benchmarks/bench_sweep.py: the paper's design at 10 Hz,
 prestress 1.885e6 N/m, a Latin hypercube of peak current 2-4 A x slider mass 1-2 kg) with
 ``jax.jit(...).lower(...).compile()`` and reads ``as_text()``: the module after XLA's passes.
-The lane loop is the while loop with the largest body. Printed for that body (the top-level
-instructions run once per iteration) and for each computation it calls through a conditional
-(the refill and the rest-instant records, run on some iterations only): the fusions (one CPU
+The lane loop is the while loop with the largest body (counting the loops nested in it). Printed
+for that body (the top-level instructions run once per iteration), for each computation it calls
+through a conditional (run on some iterations only) and for each loop nested in it (the steps
+between two refills): the fusions (one CPU
 kernel each), the other instructions that run as kernels of their own, by opcode, and the bytes
 of their results (the temporaries one pass of the body writes; aliases such as parameters,
 get-tuple-element, tuple, bitcast and constants excluded; a fusion that scatters into a carried
@@ -123,16 +124,27 @@ def main():
     print(f"# {n} variants x {args.cycles} cycles, return permeability {args.mu:g}, {args.devices} device(s), "
           f"{mj.DEFAULT_LANES} lanes per device; jax {jax.__version__}; {len(comps)} computations, "
           f"{len(whiles)} while loop(s) (body sizes {sorted(w[0] for w in whiles)})")
-    _, body, _ = max(whiles)
-    describe(body, comps[body], "lane loop body")
+    # the lane loop: the while loop whose body (with the loops nested in it) is the largest
+    nested = lambda b: len(comps[b]) + sum(nested(re.search(r"body=%?([\w.\-]+)", r)[1])  # noqa: E731
+                                           for _, _, op, r in comps[b] if op == "while")
+    _, body, _ = max((nested(b), b, n) for _, b, n in whiles)
+    show(comps, body, "lane loop body", "")
+    return 0
+
+
+def show(comps, body, label, indent):
+    """``describe`` a loop body, the branches of its conditionals and the loops nested in it."""
+    describe(body, comps[body], indent + label)
     for _, _, op, rest in comps[body]:
         if op == "conditional":
             branches = re.search(r"branch_computations=\{([^}]*)\}", rest)
             names = (re.findall(r"%?([\w.\-]+)", branches[1]) if branches else
                      re.findall(r"(?:true|false)_computation=%?([\w.\-]+)", rest))
             for b in names:
-                describe(b, comps[b], "  conditional branch")
-    return 0
+                describe(b, comps[b], indent + "  conditional branch")
+        elif op == "while":
+            show(comps, re.search(r"body=%?([\w.\-]+)", rest)[1], "nested loop body (the steps between refills)",
+                 indent + "  ")
 
 
 if __name__ == "__main__":

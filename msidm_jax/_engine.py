@@ -155,6 +155,7 @@ class Record(NamedTuple):
 _REC = Record(*range(len(Record._fields)))  # the row of each record
 _RECORDED = np.array(Record(x=_ROW.x, v=_ROW.v, b=_ROW.b, x_check=_ROW.x, spread=0)[:-1])  # the State row of each but spread
 _AT_REST = np.array(Record(x=True, v=True, b=True, x_check=False, spread=True))  # the records taken at the rest instants
+_REST_ROWS = np.flatnonzero(_AT_REST)  # their rows
 
 
 class Lane(NamedTuple):
@@ -242,23 +243,26 @@ def _dopri(y, k1, h, t, field):
     return y5, ks, err
 
 
-def _record(rec, line, y5, t_stop, period, c_, rows, at_rest_stop, at_check_stop):
+def _record(rec, line, y5, t_stop, period, c_, at_rest_stop, at_check_stop):
     """X, V, b and the departure's spread at the rest stop (column c_), X at the closing window's
-    start (column c_ + 1); at the rest stop the next cycle's line (x_start, t_start, slope, d_max,
-    d_min) starts."""
+    start (column c_ + 1): scatters of one element per lane into the record, in place (a lane
+    that takes no record writes to a column past the end, which the scatter drops); at the rest
+    stop the next cycle's line (x_start, t_start, slope, d_max, d_min) starts."""
     x_start, t_start, slope, d_max, d_min = line
-    hit = at_rest_stop[:, None] & (rows == c_[:, None])
-    values = jnp.concatenate([y5[_RECORDED], (d_max - d_min)[None]])
-    rec = jnp.where(hit[None, :, :] & _AT_REST[:, None, None], values[:, :, None], rec)
-    check = at_check_stop[:, None] & (rows == (c_ + 1)[:, None])
-    rec = rec.at[_REC.x_check].set(jnp.where(check, y5[_ROW.x][:, None], rec[_REC.x_check]))
+    n_cols = rec.shape[-1]
+    lanes = jnp.arange(y5.shape[1])[None, :]
+    col = jnp.where(at_rest_stop, c_, n_cols)[None, :]
+    values = jnp.concatenate([y5[_RECORDED[_AT_REST[:-1]]], (d_max - d_min)[None]])
+    rec = rec.at[_REST_ROWS[:, None], lanes, col].set(values, mode="drop")
+    col_check = jnp.where(at_check_stop, c_ + 1, n_cols)
+    rec = rec.at[_REC.x_check, lanes[0], col_check].set(y5[_ROW.x], mode="drop")
     x = y5[_ROW.x]
     zero = jnp.zeros_like(x)
     new = (x, t_stop, (x - x_start) / period, zero, zero)
     return rec, tuple(jnp.where(at_rest_stop, a, b) for a, b in zip(new, line))
 
 
-def _step(lane: Lane, v: Variant, idx, n_var, rows, atol, settings: EngineSettings) -> Lane:
+def _step(lane: Lane, v: Variant, idx, n_var, atol, settings: EngineSettings) -> Lane:
     """One step of every active lane: landing on the next stop, error control, records, tension."""
     p, psi, period = v.p, v.psi, v.period
     drive = p.drive
@@ -305,9 +309,7 @@ def _step(lane: Lane, v: Variant, idx, n_var, rows, atol, settings: EngineSettin
     # last accepted point): five elementwise operations per step, no selection
     d = _metrics.line_departure(y_next[_ROW.x], t_next, lane.x_start, lane.t_start, lane.slope, 1.0)
     line = (lane.x_start, lane.t_start, lane.slope, jnp.maximum(lane.d_max, d), jnp.minimum(lane.d_min, d))
-    rec, line = jax.lax.cond(jnp.any(at_rest_stop | at_check_stop),
-                             lambda r, ln: _record(r, ln, y5, t_stop, period, c_, rows, at_rest_stop, at_check_stop),
-                             lambda r, ln: (r, ln), lane.rec, line)
+    rec, line = _record(lane.rec, line, y5, t_stop, period, c_, at_rest_stop, at_check_stop)
     demand = _tension(y5, k7, p)
     return Lane(t=t_next, h=h_next, y=y_next, k=jnp.where(accept[None], k7, k1),
                 log_err_prev=jnp.where(accept, jnp.maximum(log_en, jnp.log(1e-4)), lane.log_err_prev),
@@ -352,8 +354,9 @@ def _run(design, n_cycles: int, lane_cycles, n_transient: int, settings: EngineS
     """The lock-step loop over N variants with ``lanes`` lanes in flight.
 
     Every lane integrates one variant; when it finishes (its last rest instant, or a failure),
-    its results are written out and, every ``refill_every`` iterations, it takes the next variant
-    of the queue, so that no lane idles while work remains. The state of the lanes is one (7, B)
+    its results are written out and it takes the next variant of the queue at once, so that no
+    lane idles while work remains: the steps run in an inner loop that ends when a lane is done
+    (or after ``refill_every`` steps), and the refill follows it. The state of the lanes is one (7, B)
     array (rows: ``State``'s fields): a stage's combination, the error norm and the
     accept/reject selection are a few fused array operations, and ``rhs`` sees the rows as a
     ``State``.
@@ -361,7 +364,6 @@ def _run(design, n_cycles: int, lane_cycles, n_transient: int, settings: EngineS
     n_var = jnp.shape(design.drive.frequency)[0]
     variants = _variants(design, lane_cycles, settings, with_friction, smooth)
     atol = _atol(settings)
-    rows = jnp.arange(n_cycles + 1)[None, :]
     idx0 = jnp.arange(lanes)
     v0 = _lanes_view(variants, idx0)
     zeros = jnp.zeros(n_var + 1)
@@ -371,9 +373,15 @@ def _run(design, n_cycles: int, lane_cycles, n_transient: int, settings: EngineS
     carry0 = Carry(idx=idx0, v=v0, lane=_fresh(v0, n_cycles), nxt=jnp.asarray(lanes), it=jnp.asarray(0), out=out0)
 
     def body(c: Carry) -> Carry:
-        c = c._replace(lane=_step(c.lane, c.v, c.idx, n_var, rows, atol, settings), it=c.it + 1)
-        due = jnp.any((c.idx < n_var) & ~_active(c.lane, c.v, c.idx, n_var)) & (c.it % refill_every == 0)
-        return jax.lax.cond(due, lambda c: _refill(c, variants, n_var, n_cycles), lambda c: c, c)
+        # steps until a lane is done (or refill_every of them), then the refill, unconditionally:
+        # without a conditional around it XLA updates the carried records in place instead of
+        # copying them on every step, and with no lane done it writes to the spare row only
+        def more(s):
+            return (s[0] < refill_every) & ~jnp.any((c.idx < n_var) & ~_active(s[1], c.v, c.idx, n_var))
+
+        k, lane = jax.lax.while_loop(more, lambda s: (s[0] + 1, _step(s[1], c.v, c.idx, n_var, atol, settings)),
+                                     (jnp.asarray(0), c.lane))
+        return _refill(c._replace(lane=lane, it=c.it + k), variants, n_var, n_cycles)
 
     c = jax.lax.while_loop(lambda c: jnp.any(c.idx < n_var), body, carry0)
     rec = Record(*c.out.rec[:, :n_var])
@@ -405,7 +413,7 @@ def cost_estimate(design, lane_cycles):
 
 def simulate_batch(design, n_cycles: int, *, lane_cycles=None, n_transient: int = 1,
                    settings: EngineSettings = DEFAULT_SETTINGS, with_friction: bool = True, smooth=None,
-                   mesh=None, lanes: int = DEFAULT_LANES, refill_every: int = 8) -> BatchResult:
+                   mesh=None, lanes: int = DEFAULT_LANES, refill_every: int = 64) -> BatchResult:
     """Simulate a batch of N variants (every design leaf of shape (N,)) for up to ``n_cycles`` cycles.
 
     ``lane_cycles`` (N,) int: cycles per variant (default all ``n_cycles``); later cycles are
