@@ -419,6 +419,18 @@ def trajectory(ax, t, x, current=None, *, name: str = "slider", unit: str | None
     return twin
 
 
+def bands(ax, x, b, *, scale: float = 1.0, color="C0", label: str = "posterior", median: bool = False):
+    """A posterior's 90 % and 50 % bands (``uncertainty.band``: a dict with q05, q25, q75, q95 and
+    median, arrays over ``x``) as two shaded areas on ``ax``, values divided by ``scale``; with
+    ``median``, the median as a thin dashed line."""
+    x = np.asarray(x, dtype=float)
+    q = {k: np.asarray(b[k], dtype=float) / scale for k in ("q05", "q25", "median", "q75", "q95")}
+    ax.fill_between(x, q["q05"], q["q95"], color=color, alpha=0.15, lw=0, label=f"{label}: 90 % band")
+    ax.fill_between(x, q["q25"], q["q75"], color=color, alpha=0.32, lw=0, label=f"{label}: 50 % band")
+    if median:
+        ax.plot(x, q["median"], color=color, lw=1.0, ls="--", label=f"{label}: median")
+
+
 def history(ax, iterations, values, quantity: str, unit: str, *, labels=None, log=None, max_legend: int = 12,
             thresh: float | None = None, target: float | None = None, legend: bool = True):
     """Optimizer history: ``values`` (iterations,) or (iterations, starts) against ``iterations``.

@@ -116,6 +116,8 @@ class Prediction:
     compile_seconds: float  # tracing and compiling the engine program (a persistent-cache hit is fast)
     seconds: float          # running it, after compilation
     source: str = ""        # the posterior's description
+    nominal: dict = dataclasses.field(default_factory=dict)   # metric -> (C0,): the design itself (no draw)
+    nominal_conditions: dict = dataclasses.field(default_factory=dict)  # dotted name -> (C0,) of those lanes
 
     @property
     def n_draws(self) -> int:
@@ -127,7 +129,8 @@ class Prediction:
 
     @property
     def lanes(self) -> int:
-        return self.n_draws * self.n_conditions
+        """Lanes of the compiled run: draws x conditions, plus the nominal design's."""
+        return self.n_draws * self.n_conditions + int(np.size(self.nominal.get("status", ())))
 
     def band(self, metric) -> dict:
         """``band`` over the draws of one metric: (C,) arrays."""
@@ -177,16 +180,31 @@ def run_lanes(design, n_cycles, n_transient, *, settings=None, mesh=None):
     return jax.tree.map(np.asarray, res), np.asarray(margin), t1 - t0, t2 - t1
 
 
-def predict(design, post, *, conditions=None, n_draws=None, seed=0, n_cycles=8, n_transient=3, settings=None,
-            mesh=None) -> Prediction:
+def _conditions(conditions):
+    out = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in (conditions or {}).items()}
+    sizes = {k: v.size for k, v in out.items()}
+    if len(set(sizes.values())) > 1:
+        raise ValueError(f"conditions of different lengths: {sizes}")
+    return out, (next(iter(sizes.values())) if sizes else 1)
+
+
+def _at(design, conditions, n):
+    from ._engine import broadcast_design
+    from ._params import set_params
+
+    d = broadcast_design(design, n)
+    return set_params(d, **conditions) if conditions else d
+
+
+def predict(design, post, *, conditions=None, nominal=None, n_draws=None, seed=0, n_cycles=8, n_transient=3,
+            settings=None, mesh=None) -> Prediction:
     """``design`` under the draws of ``post`` (a ``Posterior``, a posterior file or a preset name:
     ``resolve_posterior``), at each condition (``conditions``: dotted name -> (C,) values; None:
     the design's own drive), as lanes of one compiled batch-engine run (``simulate_batch``, C x S
     lanes; ``mesh``: shard them over devices, ``lane_mesh``). ``n_draws``: that many of the draws
-    (``Posterior.subset``, seeded), default all."""
-    from ._engine import broadcast_design
-    from ._params import set_params
-
+    (``Posterior.subset``, seeded), default all. ``nominal``: also run the design itself (its own
+    fitted values, no draw) in the same compiled run, at ``conditions`` (True) or at conditions of
+    its own (a dict like ``conditions``): ``Prediction.nominal``."""
     post = resolve_posterior(post)
     if n_draws is not None:
         if int(n_draws) < 1:
@@ -194,29 +212,30 @@ def predict(design, post, *, conditions=None, n_draws=None, seed=0, n_cycles=8, 
         post = post.subset(int(n_draws), seed)
     if n_cycles <= n_transient:
         raise ValueError(f"n_cycles = {n_cycles} must exceed n_transient = {n_transient}")
-    conditions = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in (conditions or {}).items()}
-    sizes = {k: v.size for k, v in conditions.items()}
-    if len(set(sizes.values())) > 1:
-        raise ValueError(f"conditions of different lengths: {sizes}")
-    n_cond = next(iter(sizes.values())) if sizes else 1
-    d = broadcast_design(design, n_cond)
-    if conditions:
-        d = set_params(d, **conditions)
-    lanes = draw_lanes(d, post)
+    import jax
+
+    conditions, n_cond = _conditions(conditions)
+    lanes = draw_lanes(_at(design, conditions, n_cond), post)
+    nominal_conditions, n_nom = {}, 0
+    if nominal is not None and nominal is not False:
+        nominal_conditions, n_nom = (conditions, n_cond) if nominal is True else _conditions(nominal)
+        first = jax.tree.map(np.asarray, _at(design, nominal_conditions, n_nom))
+        lanes = jax.tree.map(lambda a, b: np.concatenate([a, b]), first, lanes)
     res, margin, t_compile, t_run = run_lanes(lanes, n_cycles, n_transient, settings=settings, mesh=mesh)
     s = post.n_draws
-    status = np.asarray(res.status).reshape(n_cond, s).T
+    per, nom = {}, {}
+    status = np.asarray(res.status)
     failed = np.isin(status, FAILED)
-    per = {}
     for m in METRICS:
         a = margin if m == "margin" else np.asarray(getattr(res, m))
-        a = a.reshape(n_cond, s).T
         if m == "status":
-            per[m] = a.astype(int)
+            a = a.astype(int)
         elif m == "num_steps":
-            per[m] = a.astype(np.int64)
+            a = a.astype(np.int64)
         else:
-            per[m] = np.where(failed, np.nan, a.astype(float))
+            a = np.where(failed, np.nan, a.astype(float))  # a failed lane has no result
+        nom[m] = a[:n_nom]
+        per[m] = a[n_nom:].reshape(n_cond, s).T
     return Prediction(names=tuple(post.names), draws=np.asarray(post.draws), conditions=conditions, per_draw=per,
                       n_cycles=int(n_cycles), n_transient=int(n_transient), compile_seconds=t_compile, seconds=t_run,
-                      source=post.source)
+                      source=post.source, nominal=nom if n_nom else {}, nominal_conditions=nominal_conditions)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import EXIT_CARE, EXIT_OK, finish
+from ._common import EXIT_CARE, EXIT_OK, UserError, finish, non_negative_int
 
 
 def add_parser(sub):
@@ -11,7 +11,17 @@ def add_parser(sub):
     r.add_argument("--out", default="reproduce", metavar="DIR", help="output folder (default ./reproduce)")
     r.add_argument("--preset", default="zhao2018", metavar="NAME|FILE.toml",
                    help="the design (default zhao2018, the calibrated preset)")
-    r.add_argument("--quick", action="store_true", help="fewer cycles, currents and frequencies (a smoke run)")
+    r.add_argument("--quick", action="store_true", help="fewer cycles, currents, frequencies and posterior draws "
+                                                        "(a smoke run)")
+    r.add_argument("--posterior", metavar="FILE|PRESET",
+                   help="the calibration's posterior whose draws give the 50 %% and 90 %% bands: a posterior.json "
+                        "(msidm calibrate writes one) or a preset with a shipped posterior (default: the preset's "
+                        "own, zhao2018; other presets get no bands without it)")
+    r.add_argument("--draws", type=non_negative_int, metavar="N",
+                   help="posterior draws run through the batch engine, 0 to the posterior's count (default 200, "
+                        "--quick 16; 0: no bands)")
+    r.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
+                   help="which draws, when --draws is below the posterior's count, integer >= 0 (default 0)")
     r.set_defaults(func=cmd_reproduce)
     return r
 
@@ -26,17 +36,56 @@ def outcome(report):
     return EXIT_OK, None
 
 
+def load_posterior(spec, draws, option="--posterior"):
+    """The posterior of ``--posterior`` (None: not given), refused in one line if unreadable or if
+    ``--draws`` exceeds its draws."""
+    from ..uncertainty import resolve_posterior
+
+    try:
+        post = resolve_posterior(spec)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"argument {option}: {exc}") from None
+    if draws is not None and draws > post.n_draws:
+        raise UserError(f"argument --draws: {draws} is outside the allowed range [0, {post.n_draws}] "
+                        f"(the posterior holds {post.n_draws} draws)")
+    return post
+
+
 def cmd_reproduce(args):
     from .._params import preset
     from .._validation import enable_x64
 
     preset(args.preset)  # a bad name fails here, before JAX starts
+    post = None
+    if args.posterior is not None:
+        post = load_posterior(args.posterior, args.draws)
+    elif args.draws:
+        from ..reproduce import default_posterior
+
+        default = default_posterior(args.preset)
+        if default is None:
+            raise UserError(f"argument --draws: preset {args.preset!r} has no shipped posterior; give --posterior FILE")
+        if args.draws > default.n_draws:
+            raise UserError(f"argument --draws: {args.draws} is outside the allowed range [0, {default.n_draws}] "
+                            f"(the posterior holds {default.n_draws} draws)")
     enable_x64()
     from ..reproduce import reproduce
 
     report = reproduce(args.out, preset=args.preset, quick=args.quick, progress=args.progress,
-                       log=(lambda msg: None) if args.quiet else print)
+                       log=(lambda msg: None) if args.quiet else print, posterior=post, draws=args.draws,
+                       seed=args.seed)
     for row in report["rows"]:
         paper = "" if row["paper"] is None else f"  (paper {row['paper']:.4g} {row['unit']})"
-        print(f"{row['quantity']:<90s} {row['model']:.4g} {row['unit']}{paper}  [{row['basis'].split(' ')[0]}]")
+        band = ""
+        if "posterior" in row:
+            from ..uncertainty import format_band
+
+            band = "  posterior " + format_band(row["posterior"], lambda v: f"{v:.4g}") + f" {row['unit']}"
+        print(f"{row['quantity']:<90s} {row['model']:.4g} {row['unit']}{paper}  [{row['basis'].split(' ')[0]}]{band}")
+    post = report.get("posterior")
+    if post:
+        print(f"posterior bands: {post['draws']} draws x {len(post['conditions']['current_A'])} currents + "
+              f"{len(post['conditions']['frequency_Hz'])} frequencies = {post['draw_lanes']} lanes "
+              f"(+ {post['nominal_lanes']} nominal) in one engine run: compile {post['compile_seconds']:.1f} s, "
+              f"run {post['seconds']:.1f} s")
     return finish("reproduce", *outcome(report))
