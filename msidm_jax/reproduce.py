@@ -504,8 +504,9 @@ def _posterior_section(post) -> list:
              "not see, not a prediction (docs/calibration.md, \"What the bands mean\"). "
              f"{_pct(post['fractions']['steps_within_2sigma'])} meet both fitted 10 Hz steps within 2 σ "
              "(104 nm): the draws of a Laplace approximation cover the directions the data do not see over their "
-             "whole prior, where the model is no longer linear in them, so the bands are wider than the data alone "
-             "would allow (an upper bound of the spread, until a sampler of the exact posterior replaces it).", "",
+             "whole prior, where the model is no longer linear in them, so many draws break the data the fit met "
+             "and the bands are wider than the data alone allow (read them as generous until a sampler of the "
+             "exact posterior replaces the approximation).", "",
              "| frequency (4 A) | step | speed | staircase index | draws without stick-slip |",
              "|---:|---:|---:|---:|---:|"]
 

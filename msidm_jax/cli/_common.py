@@ -116,6 +116,21 @@ def finish(command, code, reason=None):
     return code
 
 
+def load_posterior(spec, draws=None, option="--posterior", lowest=1):
+    """The posterior of ``--posterior FILE|PRESET`` (``uncertainty.resolve_posterior``), refused in
+    one line (exit 2) if unreadable, or if ``draws`` exceeds the draws it holds."""
+    from ..uncertainty import resolve_posterior
+
+    try:
+        post = resolve_posterior(spec)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"argument {option}: {exc}") from None
+    if draws is not None and draws > post.n_draws:
+        raise UserError(f"argument --draws: {draws} is outside the allowed range [{lowest}, {post.n_draws}] "
+                        f"(the posterior holds {post.n_draws} draws)")
+    return post
+
+
 def build_design(preset_name, sets, current=None, frequency=None, waveform=None, spring=None, amplifier=None,
                  winding=None, friction_model=None, coupling=None, eddy=None):
     """A validated design from a preset, ``--set`` overrides and the shortcut options."""

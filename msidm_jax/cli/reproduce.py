@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import EXIT_CARE, EXIT_OK, UserError, finish, non_negative_int
+from ._common import EXIT_CARE, EXIT_OK, UserError, finish, load_posterior, non_negative_int
 
 
 def add_parser(sub):
@@ -36,21 +36,6 @@ def outcome(report):
     return EXIT_OK, None
 
 
-def load_posterior(spec, draws, option="--posterior"):
-    """The posterior of ``--posterior`` (None: not given), refused in one line if unreadable or if
-    ``--draws`` exceeds its draws."""
-    from ..uncertainty import resolve_posterior
-
-    try:
-        post = resolve_posterior(spec)
-    except (OSError, ValueError) as exc:
-        raise UserError(f"argument {option}: {exc}") from None
-    if draws is not None and draws > post.n_draws:
-        raise UserError(f"argument --draws: {draws} is outside the allowed range [0, {post.n_draws}] "
-                        f"(the posterior holds {post.n_draws} draws)")
-    return post
-
-
 def cmd_reproduce(args):
     from .._params import preset
     from .._validation import enable_x64
@@ -58,7 +43,7 @@ def cmd_reproduce(args):
     preset(args.preset)  # a bad name fails here, before JAX starts
     post = None
     if args.posterior is not None:
-        post = load_posterior(args.posterior, args.draws)
+        post = load_posterior(args.posterior, args.draws, lowest=0)
     elif args.draws:
         from ..reproduce import default_posterior
 

@@ -5,12 +5,13 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 
 import numpy as np
 
 from .._validation import atomic_write, check_writable, enable_x64
-from ._common import EXIT_CARE, EXIT_FAILED, EXIT_OK, UserError, build_design, finish, int_at_least, number, \
-    positive_float, positive_int
+from ._common import EXIT_CARE, EXIT_FAILED, EXIT_OK, UserError, build_design, finish, int_at_least, load_posterior, \
+    non_negative_int, number, positive_float, positive_int
 
 TRAJECTORY_COLUMNS = [
     ("time_s", "t"), ("current_A", "current"),
@@ -59,6 +60,16 @@ def add_parser(sub):
     s.add_argument("--stall-load", action="store_true",
                    help="also find the stall load: the largest axial load at which the steady step is still forward")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="set any parameter by dotted name (SI)")
+    s.add_argument("--posterior", metavar="FILE|PRESET",
+                   help="also simulate the design under each draw of a calibration's posterior (a posterior.json "
+                        "that msidm calibrate writes, or a preset with a shipped posterior: zhao2018), as lanes of the "
+                        "batch engine, and report each result as median and 5-95 %% interval over the draws, with the "
+                        "share of draws that failed or lost stick-slip")
+    s.add_argument("--draws", type=positive_int, default=200, metavar="N",
+                   help="with --posterior: how many of its draws, 1 to the draws it holds (default 200)")
+    s.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
+                   help="with --posterior: which draws, when --draws is below the posterior's count, integer >= 0 "
+                        "(default 0)")
     s.add_argument("--json", action="store_true", help="print the results as JSON")
     s.add_argument("--trajectory", metavar="FILE.csv", help="write the time series as CSV")
     s.add_argument("--plot", metavar="FILE.png", help="plot displacement and current against time")
@@ -265,6 +276,13 @@ def cmd_simulate(args):
     for target in (args.trajectory, args.plot):
         if target:
             check_writable(target)  # before anything is computed
+    post = None
+    if args.posterior is not None:
+        post = load_posterior(args.posterior, args.draws)
+        overridden = sorted(set(sets) & set(post.names))
+        if overridden:
+            print(f"msidm simulate: warning: --set {', '.join(overridden)}: replaced in every draw by the "
+                  f"posterior's values", file=sys.stderr)
     enable_x64()
     from .._simulate import simulate
 
@@ -274,6 +292,8 @@ def cmd_simulate(args):
     result.update(coil_and_masses(design))
     if args.stall_load:
         result.update(stall_summary(design))
+    if post is not None:
+        result["posterior"] = posterior_summary(design, post, args.draws, args.seed, args.cycles)
     if args.trajectory:
         write_trajectory(args.trajectory, sim)
     if args.plot:
@@ -282,7 +302,48 @@ def cmd_simulate(args):
         print(json.dumps(result, indent=2))
     else:
         print_summary(result, args.stall_load, args.quiet)
-    return finish("simulate", *outcome(result["status_code"], result["limits_broken"]))
+        if post is not None:
+            print_posterior(result["posterior"], args.quiet)
+    code, reason = outcome(result["status_code"], result["limits_broken"])
+    failed = result.get("posterior", {}).get("fractions", {}).get("failed", 0.0)
+    if failed > 0 and code != EXIT_FAILED:
+        n = result["posterior"]["draws"]
+        why = (f"{round(failed * n)} of {n} posterior draws failed (status 1 or 2, no result; the intervals are over "
+               "the others)")
+        code, reason = EXIT_CARE, why if reason is None else f"{reason}; {why}"
+    return finish("simulate", code, reason)
+
+
+def posterior_summary(design, post, draws, seed, cycles):
+    """The design under ``draws`` draws of ``post`` (``uncertainty.predict``, batch-engine lanes,
+    ``cycles`` cycles with the first left out as in the single run): a JSON-able dict."""
+    from ..uncertainty import predict
+
+    pred = predict(design, post, n_draws=draws, seed=seed, n_cycles=cycles, n_transient=1)
+    out = pred.summary(0)
+    out["method"] = post.method
+    return out
+
+
+def print_posterior(p, quiet=False):
+    """The posterior block of the text summary: each metric as median [5 %, 95 %] and the 50 % band."""
+    from ..uncertainty import format_band
+
+    fr = p["fractions"]
+    if not quiet:
+        print(f"posterior         {p['draws']} draws of {p['posterior'] or 'a posterior'} ({p['method']}; "
+              f"{len(p['parameters'])} values), {p['lanes']} lanes of the batch engine ({p['n_cycles']} cycles): "
+              f"compile {p['compile_seconds']:.1f} s, run {p['seconds']:.1f} s; median [5 %, 95 %] (50 %: [25 %, 75 %])")
+    rows = [("steady step", "steady_step", 1e9, "nm", ".3f"), ("mean velocity", "mean_velocity", 1e6, "µm/s", ".4f")]
+    if not quiet:
+        rows += [("staircase index", "staircase_index", 1.0, "", ".3f"), ("preload needed", "preload_needed", 1.0, "N", ".0f")]
+    for label, key, scale, unit, spec in rows:
+        m = p["metrics"][key]
+        text = format_band(m, lambda v: format(v * scale, spec))
+        half = f" (50 %: [{format(m['q25'] * scale, spec)}, {format(m['q75'] * scale, spec)}])" if m["n"] else ""
+        print(f"  {label:<15} {text}{(' ' + unit) if unit and m['n'] else ''}{half}")
+    print(f"  draws           {100 * fr['failed']:.1f} % failed, {100 * fr['not_steady']:.1f} % not steady, "
+          f"{100 * fr['no_stick_slip']:.1f} % without stick-slip")
 
 
 def print_summary(result, stall_load=False, quiet=False):
