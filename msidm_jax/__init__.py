@@ -56,9 +56,15 @@ Closed forms and constitutive laws
     coil's magnetic circuit); ``eddy_conductances``, ``eddy_time_constant`` (its eddy currents,
     coil.eddy); ``friction_force``,
     ``normal_force``, ``steady_friction``, ``stribeck_force``; ``vector_field``.
+Uncertainty (loaded on first use)
+    ``predict(design, posterior, conditions=...)`` -> ``Prediction``: a design under every draw of a
+    calibration's posterior (a posterior.json of msidm calibrate, or the one shipped with zhao2018), the
+    draws as lanes of one compiled batch-engine run; per-draw metrics and their bands
+    (``uncertainty.band``: the median, the 50 % and the 90 % band over the draws with a result),
+    the share of draws per status; ``uncertainty.draw_lanes`` for any batch of designs.
 Layers (loaded on first use)
     ``sweep`` (``run_sweep``, ``SweepConfigError``), ``optimize`` (``Envelope``, ``run_problem``,
-    ``optimize.load_config``), ``calibrate``, ``reproduce``, ``plotting``, ``objectives``.
+    ``optimize.load_config``), ``calibrate``, ``reproduce``, ``plotting``, ``objectives``, ``uncertainty``.
 """
 
 from ._closed_form import eq13_printed as eq13_printed
@@ -177,6 +183,9 @@ _LAZY = {
     "calibrate": ("msidm_jax.calibrate", None),
     "reproduce": ("msidm_jax.reproduce", None),
     "plotting": ("msidm_jax.plotting", None),
+    "uncertainty": ("msidm_jax.uncertainty", None),
+    "predict": ("msidm_jax.uncertainty", "predict"),
+    "Prediction": ("msidm_jax.uncertainty", "Prediction"),
 }
 
 
