@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 
@@ -18,6 +19,14 @@ def add_parser(sub):
     w.add_argument("--resume", dest="fresh", action="store_false", default=False,
                    help="reuse finished chunks of an interrupted run of the same configuration (default)")
     w.add_argument("--fresh", dest="fresh", action="store_true", help="discard finished chunks and start over")
+    w.add_argument("--posterior", metavar="FILE|PRESET",
+                   help="also run every variant under draws of a calibration's posterior (a posterior.json that "
+                        "msidm calibrate writes, or a preset with a shipped posterior: zhao2018) and write each "
+                        "variant's median and 5/25/75/95 %% quantiles over the draws (replaces the configuration's "
+                        "[posterior] source; docs/sweeps.md)")
+    w.add_argument("--draws", type=positive_int, metavar="N",
+                   help="posterior draws per variant, 1 to the posterior's count (default: [posterior] draws, "
+                        "else 100, sweep.config.DEFAULT_DRAWS); needs --posterior or a [posterior] section")
     w.add_argument("--devices", type=positive_int, metavar="N",
                    help="JAX CPU devices to shard chunks over (default: the number of CPU cores)")
     w.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed coordinator (multi-process runs)")
@@ -35,10 +44,14 @@ def outcome(summary):
     NaN in the file), else 0. Not-steady and no-stick-slip lanes are results of the sweep (counted
     in its summary line), not failures."""
     failed = summary.get("failed", 0)
+    reasons = []
     if failed:
-        return EXIT_CARE, (f"{failed} of {summary['n_variants']} variant(s) failed (status 1 or 2: no result, "
-                           f"NaN in {summary['out']})")
-    return EXIT_OK, None
+        reasons.append(f"{failed} of {summary['n_variants']} variant(s) failed (status 1 or 2: no result, "
+                       f"NaN in {summary['out']})")
+    if summary.get("draws_failed", 0):
+        reasons.append(f"{summary['draws_failed']} of {summary['draw_lanes']} posterior draw lanes failed (NaN in "
+                       "the *_draws variables; the quantiles are over the others)")
+    return (EXIT_CARE, "; ".join(reasons)) if reasons else (EXIT_OK, None)
 
 
 def cmd_sweep(args):
@@ -49,6 +62,18 @@ def cmd_sweep(args):
     if args.num_processes > 1 and not args.coordinator:
         raise UserError("--num-processes > 1 needs --coordinator HOST:PORT")
     cfg = load_config(args.config)  # validates everything before JAX starts or anything runs
+    if args.posterior is not None or args.draws is not None:
+        from ..sweep.config import attach_posterior
+
+        if args.posterior is None and cfg.posterior is None:
+            raise UserError("argument --draws: needs --posterior FILE|PRESET or a [posterior] section in the configuration")
+        source = args.posterior if args.posterior is not None else cfg.posterior.source
+        base_dir = None if args.posterior is not None else os.path.dirname(os.path.abspath(args.config))
+        keep = cfg.posterior
+        cfg = attach_posterior(dataclasses.replace(cfg, posterior=None), source,
+                               args.draws if args.draws is not None else (keep.draws if keep else None),
+                               keep.seed if keep else None, where="--posterior/--draws" if args.posterior else "--draws",
+                               base_dir=base_dir)
     import jax
 
     n_dev = args.devices or os.cpu_count() or 1
@@ -65,8 +90,11 @@ def cmd_sweep(args):
                             process_id=pid, num_processes=nproc)
     if summary.get("up_to_date"):
         return finish("sweep", *outcome(summary))
+    draws = (f"; under {summary['draws']} posterior draws each: {summary['draw_lanes']} draw lanes, "
+             f"{summary['draws_failed']} failed, {summary['draws_no_stick_slip']} without stick-slip"
+             if summary.get("draw_lanes") else "")
     counts = (f"{summary['failed']} failed, {summary['not_steady']} not steady, "
-              f"{summary['no_stick_slip']} without stick-slip; wrote {summary['out']}") if pid == 0 else ""
+              f"{summary['no_stick_slip']} without stick-slip{draws}; wrote {summary['out']}") if pid == 0 else ""
     if args.quiet:
         msg = f"msidm sweep: {summary['n_variants']} variants; {counts}" if pid == 0 else ""
     else:

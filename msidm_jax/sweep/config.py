@@ -19,7 +19,8 @@ from .._params import STATIC_OPTIONS, Design, ParameterError, get_param, preset,
 from .._validation import ConfigError, parse_toml, read_text, unknown_key
 from . import engine, plan
 
-__all__ = ["SweepConfig", "SweepConfigError", "CYCLES_KEY", "FORMAT_VERSION", "parse_config", "load_config"]
+__all__ = ["SweepConfig", "SweepConfigError", "CYCLES_KEY", "FORMAT_VERSION", "parse_config", "load_config",
+           "PosteriorSpec", "attach_posterior", "DEFAULT_DRAWS"]
 
 FORMAT_VERSION = 2
 CYCLES_KEY = "cycles"  # a pseudo-parameter: the number of drive cycles of a variant
@@ -30,8 +31,10 @@ _SECTION_KEYS = {
     "sweep": {"name", "preset", "cycles", "transient", "chunk", "description"},
     "solver": set(engine.SOLVER_KEYS),
     "sample": {"method", "n", "seed", "ranges"},
+    "posterior": {"source", "draws", "seed"},
 }
-_TOP_KEYS = {"sweep", "base", "grid", "variants", "sample", "solver"}
+_TOP_KEYS = {"sweep", "base", "grid", "variants", "sample", "solver", "posterior"}
+DEFAULT_DRAWS = 100  # [posterior] draws per variant when not given
 _RANGE_KEYS = {"start", "stop", "num", "scale"}
 _SAMPLE_KEYS = {"low", "high", "scale"}
 
@@ -72,6 +75,7 @@ class SweepConfig:
     chunk: int | None
     settings: Any                    # the engine's SolverSettings
     design: Design                   # batched base design with the variants applied, numpy leaves (n,)
+    posterior: Any = None            # a PosteriorSpec: every variant also under its draws ([posterior])
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen: set once, here)
@@ -102,11 +106,75 @@ class SweepConfig:
 
     def normalized(self):
         """A JSON-able description of exactly what is computed (hashed for the chunk store)."""
-        return dict(
+        out = dict(
             format=FORMAT_VERSION, preset=self.preset, base={k: _jsonable(v) for k, v in self.base.items()},
             kind=self.kind, names=list(self.names), values={k: v.tolist() for k, v in self.values.items()},
             grid_axes={k: v.tolist() for k, v in self.grid_axes.items()}, cycles=self.cycles.tolist(),
             transient=self.transient, settings=self.settings.as_dict())
+        if self.posterior is not None:  # absent without one: the hash of a plain sweep is unchanged
+            out["posterior"] = self.posterior.normalized()
+        return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PosteriorSpec:
+    """A sweep's ``[posterior]``: every variant also runs under ``draws`` draws of a calibration's
+    posterior (``calibrate.posterior``; lane b * draws + s: variant b, draw s)."""
+
+    source: str      # as given: a preset with a shipped posterior, or a posterior file
+    draws: int       # draws per variant
+    seed: int        # which draws, when fewer than the posterior holds
+    posterior: Any   # the Posterior, reduced to those draws
+
+    def normalized(self):
+        """What the results depend on (hashed): the draws themselves, not where the file lies."""
+        import hashlib
+
+        post = self.posterior
+        digest = hashlib.sha256(np.ascontiguousarray(post.draws, dtype=float).tobytes()).hexdigest()
+        return dict(draws=self.draws, seed=self.seed, names=list(post.names), method=post.method,
+                    draws_sha256=digest)
+
+    @property
+    def sets(self):
+        """The dotted parameters every draw sets (the damping ratio sets friction.bristle_damping)."""
+        from ..calibrate.problem import BRISTLE_DAMPING_RATIO
+
+        names = set(self.posterior.names)
+        return names | ({"friction.bristle_damping"} if BRISTLE_DAMPING_RATIO in names else set())
+
+
+def attach_posterior(cfg: SweepConfig, source, draws=None, seed=None, *, where="[posterior]",
+                     base_dir=None) -> SweepConfig:
+    """``cfg`` with every variant also under ``draws`` (default ``DEFAULT_DRAWS``, at most the
+    posterior's count) draws of the posterior ``source`` (``uncertainty.resolve_posterior``: a file,
+    relative to ``base_dir``, or a preset name), chosen with ``seed``. Refused (``SweepConfigError``
+    naming ``where``) if the source cannot be read, ``draws`` is out of range, or the sweep varies or
+    fixes a value the draws set."""
+    from ..uncertainty import resolve_posterior
+
+    path = cfg.path
+    if not isinstance(source, str) or not source:
+        _fail(path, f"{where} key 'source'", f"{source!r} must be a preset name or a posterior file (a string)")
+    try:
+        post = resolve_posterior(source, base_dir=base_dir)
+    except (OSError, ValueError) as exc:
+        _fail(path, f"{where} key 'source'", str(exc))
+    draws = min(DEFAULT_DRAWS, post.n_draws) if draws is None else draws
+    if not isinstance(draws, int) or isinstance(draws, bool) or not 1 <= draws <= post.n_draws:
+        _fail(path, f"{where} key 'draws'", f"{draws!r} is outside the allowed range [1, {post.n_draws}] "
+                                           f"(the posterior holds {post.n_draws} draws)")
+    seed = 0 if seed is None else seed
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        _fail(path, f"{where} key 'seed'", f"{seed!r} must be an integer >= 0")
+    spec = PosteriorSpec(source=source, draws=draws, seed=seed, posterior=post.subset(draws, seed))
+    clash = sorted(spec.sets & (set(cfg.names) | set(cfg.base)))
+    if clash:
+        section = "[base]" if clash[0] in cfg.base else f"[{cfg.kind}]"
+        _fail(path, f"{section} key {clash[0]!r}", f"is set by every draw of the posterior {source!r} "
+                                                   f"({', '.join(sorted(spec.sets))}): a sweep under a posterior "
+                                                   "cannot also vary or fix it")
+    return dataclasses.replace(cfg, posterior=spec)
 
 
 def _jsonable(v):
@@ -358,7 +426,17 @@ def _parse(source, path):
         design = plan.batched_design(base_design, values, n_variants)
     except ParameterError as exc:
         raise SweepConfigError(path, f"[{kind}]", str(exc)) from None
-    return SweepConfig(path=path, source=source, name=name, preset=preset_name, base=base, kind=kind,
-                       names=names, values=values, grid_axes=grid_axes, cycles=cycles, transient=transient,
-                       chunk=chunk or None, settings=settings, design=design)
+    cfg = SweepConfig(path=path, source=source, name=name, preset=preset_name, base=base, kind=kind,
+                      names=names, values=values, grid_axes=grid_axes, cycles=cycles, transient=transient,
+                      chunk=chunk or None, settings=settings, design=design)
+    if "posterior" in doc:
+        table = doc["posterior"]
+        if not isinstance(table, dict):
+            _fail(path, "[posterior]", "must be a table")
+        _keys(path, "[posterior]", table, _SECTION_KEYS["posterior"])
+        if "source" not in table:
+            _fail(path, "[posterior]", "needs source = a preset with a shipped posterior (zhao2018) or a posterior file")
+        cfg = attach_posterior(cfg, table["source"], table.get("draws"), table.get("seed"),
+                               base_dir=Path(path).parent)
+    return cfg
 

@@ -13,7 +13,7 @@ import os
 import numpy as np
 
 from .._limits import LIMITS, Measured, evaluate_limits, flag_attributes
-from .._metrics import SENSOR_RESOLUTION, STATUS_FLAGS
+from .._metrics import FAILED, NO_STICK_SLIP, NOT_STEADY, SENSOR_RESOLUTION, STATUS_FLAGS
 from .._validation import atomic_write
 from .._version import __version__
 from . import engine
@@ -56,9 +56,29 @@ def coil_variables(design, n: int) -> dict:
             for k, (src, field, _, _) in COIL_VARIABLES.items()}
 
 
+# Per-variant metrics summarised over a posterior's draws ([posterior]): name -> units, long name.
+POSTERIOR_METRICS = {
+    "steady_step": ("m", "mean step over the cycles after the transient"),
+    "mean_velocity": ("m/s", "mean slider velocity"),
+    "staircase_index": ("1", "staircase index (0.5 clean steps, 0 a straight line)"),
+    "staircase_departure": ("m", "mean largest departure from the straight line through the steady motion"),
+    "preload_needed": ("N", "largest tension demand on the rod"),
+}
+QUANTILE_NAMES = {"median": "median", "q05": "5 % quantile", "q25": "25 % quantile", "q75": "75 % quantile",
+                  "q95": "95 % quantile"}
+
+
 def build_dataset(cfg: SweepConfig, result: dict, schedule, chunk_hash: str, precision: str):
-    """The sweep's xarray Dataset: one dim per grid parameter (or ``variant``), plus ``cycle``."""
+    """The sweep's xarray Dataset: one dim per grid parameter (or ``variant``), plus ``cycle``; with
+    a posterior (``cfg.posterior``; ``result`` then holds the variants' lanes followed by their draw
+    lanes, ``plan.lanes_config``) also ``draw`` and the variables of ``posterior_variables``."""
     import xarray as xr
+
+    drawn = None
+    if cfg.posterior is not None:
+        n, s = cfg.n_variants, cfg.posterior.draws
+        drawn = {k: v[n:].reshape((n, s) + v.shape[1:]) for k, v in result.items()}
+        result = {k: v[:n] for k, v in result.items()}
 
     n_cyc = result["steps"].shape[1]
     if cfg.kind == "grid":
@@ -111,6 +131,10 @@ def build_dataset(cfg: SweepConfig, result: dict, schedule, chunk_hash: str, pre
         _, _, units, long_name = COIL_VARIABLES[k]
         data[k] = (dims, values.reshape(shape), {"units": units, "long_name": long_name})
     data.update(limit_variables(cfg.design, result, lambda a: a.reshape(shape), dims))
+    if drawn is not None:
+        extra_coords, extra = posterior_variables(cfg, drawn, shape, dims)
+        coords.update(extra_coords)
+        data.update(extra)
     attrs = {
         "title": f"msidm sweep {cfg.name}",
         "config_file": os.path.basename(cfg.path),
@@ -130,7 +154,53 @@ def build_dataset(cfg: SweepConfig, result: dict, schedule, chunk_hash: str, pre
         "Conventions": "CF-1.8",
         **versions(),
     }
+    if cfg.posterior is not None:
+        post = cfg.posterior.posterior
+        attrs.update(posterior_source=cfg.posterior.source, posterior_description=post.source,
+                     posterior_method=post.method, posterior_draws=cfg.posterior.draws,
+                     posterior_seed=cfg.posterior.seed)
     return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def posterior_variables(cfg: SweepConfig, drawn: dict, shape, dims):
+    """With ``[posterior]``: each variant's results under every draw (``<metric>_draws``, dims + draw;
+    ``status_draws``), their quantiles over the draws with a result (``<metric>_median``, ``_q05``,
+    ``_q25``, ``_q75``, ``_q95``: the median and the 50 % and 90 % bands, ``uncertainty.band``), the
+    share of draws that failed, are not steady or lost stick-slip, and the draws' values
+    (``draw_values``). Returns (coords, data variables)."""
+    from ..uncertainty import band
+
+    spec = cfg.posterior
+    post = spec.posterior
+    s = spec.draws
+    status = np.asarray(drawn["status"]).reshape(shape + (s,))
+    failed = np.isin(status, FAILED)
+    coords = {"draw": ("draw", np.arange(s), {"long_name": "posterior draw (lane b * draws + draw of variant b)"}),
+              "posterior_parameter": ("posterior_parameter", np.array(post.names, dtype=str),
+                                      {"long_name": "the fitted values each draw sets"})}
+    flag_values = np.array(sorted(STATUS_FLAGS), dtype=np.int8)
+    data = {
+        "draw_values": (["draw", "posterior_parameter"], np.asarray(post.draws, dtype=float),
+                        {"long_name": "each draw's values of the posterior's parameters (SI, "
+                                      "friction.bristle_damping_ratio: sigma1 / 2 sqrt(sigma0 M))"}),
+        "status_draws": (dims + ["draw"], status.astype(np.int8), {
+            "long_name": "result code of each variant under each draw", "flag_values": flag_values,
+            "flag_meanings": " ".join(STATUS_FLAGS[int(v)] for v in flag_values)}),
+        "draws_failed_fraction": (dims, np.mean(failed, axis=-1), {
+            "units": "1", "long_name": "share of the draws that failed (status 1 or 2: no result)"}),
+        "draws_not_steady_fraction": (dims, np.mean(status == NOT_STEADY, axis=-1), {
+            "units": "1", "long_name": "share of the draws whose steps have not settled (status 3)"}),
+        "draws_no_stick_slip_fraction": (dims, np.mean(status == NO_STICK_SLIP, axis=-1), {
+            "units": "1", "long_name": "share of the draws without stick-slip (status 4)"}),
+    }
+    for name, (units, long_name) in POSTERIOR_METRICS.items():
+        v = np.where(failed, np.nan, np.asarray(drawn[name], dtype=float).reshape(shape + (s,)))
+        data[f"{name}_draws"] = (dims + ["draw"], v, {"units": units, "long_name": f"{long_name}, under each draw"})
+        b = band(v, axis=-1)
+        for q, what in QUANTILE_NAMES.items():
+            data[f"{name}_{q}"] = (dims, b[q], {"units": units, "long_name": f"{long_name}: {what} over the "
+                                                f"posterior's draws with a result"})
+    return coords, data
 
 
 def limit_variables(design, result, shaped, dims) -> dict:

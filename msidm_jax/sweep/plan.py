@@ -56,6 +56,27 @@ def batched_design(base_design, values: dict, n: int):
     return set_params(design, **values)
 
 
+def lanes_config(cfg):
+    """The lanes a sweep runs, as a configuration of its own: the variants, and with a posterior
+    (``cfg.posterior``) after them every variant under each draw (variant b, draw s at lane
+    n + b * S + s; ``uncertainty.draw_lanes``). Without one, ``cfg`` itself."""
+    if cfg.posterior is None:
+        return cfg
+    import jax
+
+    from ..uncertainty import draw_lanes
+
+    s = cfg.posterior.draws
+    drawn = draw_lanes(cfg.design, cfg.posterior.posterior)
+    design = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a, dtype=float), b]), cfg.design, drawn)
+
+    def rep(v):
+        return np.concatenate([v, np.repeat(v, s)])
+
+    return dataclasses.replace(cfg, values={k: rep(v) for k, v in cfg.values.items()}, cycles=rep(cfg.cycles),
+                               design=design, posterior=None)
+
+
 def slice_lanes(tree, idx, size):
     """Lanes ``idx`` (leading axis) of a pytree of arrays, padded to ``size`` by repeating the last lane."""
     import jax

@@ -24,7 +24,7 @@ from .._validation import check_writable
 from . import engine
 from .config import SweepConfig, load_config
 from .dataset import build_dataset, open_if_current, versions, write_netcdf
-from .plan import make_plan
+from .plan import lanes_config, make_plan
 from .store import ChunkStore
 
 def config_hash(cfg: SweepConfig, schedule, chunk: int, precision: str) -> str:
@@ -64,15 +64,17 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
     check_writable(out, make_parents=True)  # before anything is computed
     precision = "float64" if jax.config.jax_enable_x64 else "float32"
     devs = jax.local_devices() if devices is None else devices
-    plan = make_plan(cfg, len(devs), chunk, num_processes)
+    lanes = lanes_config(cfg)  # the variants, and with a posterior each variant under every draw
+    plan = make_plan(lanes, len(devs), chunk, num_processes)
     h = config_hash(cfg, plan.schedule, plan.size, precision)
 
     if not fresh:
         old = open_if_current(out, h)
         if old is not None:
             log(f"msidm sweep: {out} is up to date (config hash {h[:12]})")
+            draws = old["status_draws"].values if "status_draws" in old else None
             return old, {"up_to_date": True, "out": str(out), "n_variants": cfg.n_variants,
-                         **status_counts(old["status"].values)}
+                         **status_counts(old["status"].values, draws)}
     store = ChunkStore(out, h, plan.n_chunks, engine.RESULT_FIELDS, log=log)
     if process_id == 0:
         store.open(fresh)
@@ -81,7 +83,7 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
     mine = [i for i in range(plan.n_chunks) if i % num_processes == process_id]
     done = store.done()
     todo = [i for i in mine if i not in done]
-    runner = engine.SweepEngine(plan.schedule, cfg.max_cycles, cfg.transient, cfg.settings, plan.size,
+    runner = engine.SweepEngine(plan.schedule, lanes.max_cycles, lanes.transient, lanes.settings, plan.size,
                                 engine.mesh(devs))
     show = _default_progress() if progress is None else progress
     from tqdm import tqdm
@@ -94,7 +96,7 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
     try:
         for i in todo:
             t0 = time.perf_counter()
-            res = runner(*plan.chunk_inputs(cfg, i))
+            res = runner(*plan.chunk_inputs(lanes, i))
             dt = time.perf_counter() - t0
             if computed == 0:
                 t_compile = dt  # the first chunk includes compilation
@@ -105,7 +107,8 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
             bar.update(plan.n_lanes(i))
     finally:
         bar.close()
-    summary = dict(out=str(out), n_variants=cfg.n_variants, chunk=plan.size, n_chunks=plan.n_chunks,
+    summary = dict(out=str(out), n_variants=cfg.n_variants, lanes=lanes.n_variants, chunk=plan.size,
+                   n_chunks=plan.n_chunks, draws=0 if cfg.posterior is None else cfg.posterior.draws,
                    chunks_computed=computed, chunks_reused=len([i for i in mine if i in done]), devices=len(devs),
                    schedule=plan.schedule, first_chunk_s=t_compile, other_chunks_s=t_run,
                    peak_rss_bytes=peak_rss_bytes(), trace_count=runner.trace_count, config_hash=h,
@@ -117,20 +120,27 @@ def run_sweep(config, out=None, *, chunk=None, fresh=False, progress=None, proce
     parts = [store.load(i) for i in range(plan.n_chunks)]
     if any(p is None for p in parts):
         raise RuntimeError(f"{store.dir}: chunks missing after the run")
-    result = {k: plan.unsort(np.concatenate([p[k] for p in parts])[: cfg.n_variants]) for k in engine.RESULT_FIELDS}
+    result = {k: plan.unsort(np.concatenate([p[k] for p in parts])[: lanes.n_variants]) for k in engine.RESULT_FIELDS}
     ds = build_dataset(cfg, result, plan.schedule, h, precision)
     write_netcdf(ds, out)
     if not keep_parts:
         store.remove()
-    summary.update(status_counts(result["status"]))
+    n = cfg.n_variants
+    summary.update(status_counts(result["status"][:n], result["status"][n:] if cfg.posterior is not None else None))
     return ds, summary
 
 
-def status_counts(status) -> dict:
-    """Variants that failed (no result), are not steady or lost stick-slip."""
+def status_counts(status, draw_status=None) -> dict:
+    """Variants that failed (no result), are not steady or lost stick-slip; with a posterior
+    (``draw_status``: every variant's draw lanes) the draw lanes that failed or lost stick-slip too."""
     status = np.asarray(status)
-    return dict(failed=int(np.sum(np.isin(status, FAILED))), not_steady=int(np.sum(status == NOT_STEADY)),
-                no_stick_slip=int(np.sum(status == NO_STICK_SLIP)))
+    out = dict(failed=int(np.sum(np.isin(status, FAILED))), not_steady=int(np.sum(status == NOT_STEADY)),
+               no_stick_slip=int(np.sum(status == NO_STICK_SLIP)))
+    if draw_status is not None:
+        d = np.asarray(draw_status)
+        out.update(draw_lanes=int(d.size), draws_failed=int(np.sum(np.isin(d, FAILED))),
+                   draws_no_stick_slip=int(np.sum(d == NO_STICK_SLIP)))
+    return out
 
 
 def _wait_for(cond, timeout, poll=0.2):
