@@ -156,9 +156,13 @@ class Prediction:
                     fractions=frac, metrics=metrics)
 
 
+_PROGRAMS: dict = {}  # compiled engine programs of this process, by static options and lane shapes
+
+
 def run_lanes(design, n_cycles, n_transient, *, settings=None, mesh=None):
     """``simulate_batch`` on a batch of lanes as one compiled program, its compilation timed apart:
-    (BatchResult as NumPy, stick margin (B,), compile seconds, run seconds)."""
+    (BatchResult as NumPy, stick margin (B,), compile seconds, run seconds). A program compiled
+    before in this process for the same options and lane shapes is reused (compile seconds 0)."""
     import jax
 
     from ._engine import DEFAULT_SETTINGS, simulate_batch
@@ -172,8 +176,16 @@ def run_lanes(design, n_cycles, n_transient, *, settings=None, mesh=None):
         r = simulate_batch(d, n_cycles, n_transient=n_transient, settings=settings, smooth=smooth, mesh=mesh)
         return r, stick_margin(r.steps, r.rest_motion, n_transient)
 
+    leaves, treedef = jax.tree.flatten(design)
+    key = (n_cycles, n_transient, settings, smooth, mesh, treedef,
+           tuple((np.shape(x), np.asarray(x).dtype.str) for x in leaves))
     t0 = time.perf_counter()
-    compiled = jax.jit(run).lower(design).compile()
+    compiled = _PROGRAMS.get(key)
+    if compiled is None:
+        compiled = jax.jit(run).lower(design).compile()
+        if len(_PROGRAMS) >= 8:
+            _PROGRAMS.pop(next(iter(_PROGRAMS)))
+        _PROGRAMS[key] = compiled
     t1 = time.perf_counter()
     res, margin = jax.block_until_ready(compiled(design))
     t2 = time.perf_counter()
