@@ -169,6 +169,21 @@ seed = 3
     ('import os = 1', ["bad.toml", "malformed TOML"]),
     ('[sweep]\nname = 1\n[grid]\n"coil.turns" = [800.0]', ["bad.toml", "'name'", "not a string"]),
     ('[sweep]\ncycels = 3\n[grid]\n"coil.turns" = [800.0]', ["bad.toml", "'cycels'", "did you mean cycles?"]),
+    # [posterior] (docs/sweeps.md, "Under a posterior")
+    ('[posterior]\nsource = "paper"\n[grid]\n"coil.turns" = [800.0]',
+     ["bad.toml", "[posterior] key 'source'", "'paper'", "zhao2018"]),
+    ('[posterior]\nsource = "none.json"\n[grid]\n"coil.turns" = [800.0]',
+     ["bad.toml", "[posterior] key 'source'", "none.json", "not found"]),
+    ('[posterior]\nsource = "zhao2018"\ndraws = 5000\n[grid]\n"coil.turns" = [800.0]',
+     ["bad.toml", "[posterior] key 'draws'", "5000", "[1, 1000]"]),
+    ('[posterior]\nsource = "zhao2018"\nseed = -1\n[grid]\n"coil.turns" = [800.0]',
+     ["bad.toml", "[posterior] key 'seed'", "-1", ">= 0"]),
+    ('[posterior]\nsource = "zhao2018"\n[grid]\n"coil.resistance" = [4.0, 5.0]',
+     ["bad.toml", "[grid] key 'coil.resistance'", "set by every draw", "zhao2018"]),
+    ('[sweep]\npreset = "zhao2018"\n[base]\n"friction.bristle_damping" = 100.0\n[posterior]\nsource = "zhao2018"\n'
+     '[grid]\n"coil.turns" = [800.0]', ["bad.toml", "[base] key 'friction.bristle_damping'", "set by every draw"]),
+    ('[posterior]\nsourc = "zhao2018"\n[grid]\n"coil.turns" = [800.0]', ["bad.toml", "'sourc'", "did you mean source?"]),
+    ('[posterior]\ndraws = 3\n[grid]\n"coil.turns" = [800.0]', ["bad.toml", "[posterior]", "needs source"]),
 ])
 def test_bad_configs_fail_before_computing(tmp_path, capsys, text, needles):
     path = tmp_path / "bad.toml"
@@ -179,6 +194,77 @@ def test_bad_configs_fail_before_computing(tmp_path, capsys, text, needles):
     for needle in needles:
         assert needle in err, err
     assert "Traceback" not in err and not out.exists() and not (tmp_path / "bad.nc.parts").exists()
+
+
+POSTERIOR = """
+[sweep]
+preset = "zhao2018"
+cycles = 3
+transient = 1
+
+[grid]
+"drive.current_max" = [0.4, 4.0]
+
+[posterior]
+source = "zhao2018"
+draws = 3
+seed = 1
+"""
+
+
+def test_posterior_sweep_writes_each_variants_bands_and_resumes(tmp_path):
+    """[posterior]: every variant also under 3 draws (2 + 2 x 3 = 8 lanes, two chunks of 4); the
+    quantile variables are numpy's over the per-draw ones; killed after one chunk (the file and a
+    chunk removed), the sweep recomputes only the missing chunk and writes the same dataset."""
+    from msidm_jax.calibrate.posterior import preset_posterior
+
+    cfg = sw.parse_config(POSTERIOR, str(tmp_path / "p.toml"))
+    assert cfg.posterior.draws == 3 and "posterior" in cfg.normalized()
+    out = tmp_path / "p.nc"
+    ds, summary = sw.run_sweep(cfg, out, chunk=4, progress=False, log=lambda m: None, keep_parts=True)
+    assert (summary["n_variants"], summary["lanes"], summary["n_chunks"]) == (2, 8, 2)
+    assert summary["draw_lanes"] == 6 and summary["draws_failed"] == 0
+    dims = ("drive.current_max",)
+    assert ds.steady_step.dims == dims and ds.steady_step_draws.dims == dims + ("draw",)
+    assert ds.draw_values.dims == ("draw", "posterior_parameter") and ds.sizes["draw"] == 3
+    post = preset_posterior("zhao2018").subset(3, seed=1)
+    np.testing.assert_array_equal(ds.draw_values.values, post.draws)
+    assert list(ds.posterior_parameter.values) == list(post.names)
+    for name in ("steady_step", "mean_velocity", "staircase_index", "staircase_departure", "preload_needed"):
+        v = ds[f"{name}_draws"].values
+        for q, level in (("median", 0.5), ("q05", 0.05), ("q25", 0.25), ("q75", 0.75), ("q95", 0.95)):
+            np.testing.assert_array_equal(ds[f"{name}_{q}"].values, np.quantile(v, level, axis=-1))
+        assert ds[f"{name}_median"].attrs["units"] == ds[name].attrs["units"]
+    assert ds.status_draws.dims == dims + ("draw",) and "flag_meanings" in ds.status_draws.attrs
+    for k in ("failed", "not_steady", "no_stick_slip"):
+        np.testing.assert_array_equal(ds[f"draws_{k}_fraction"].values,
+                                      np.mean(ds.status_draws.values == {"failed": 1, "not_steady": 3,
+                                                                         "no_stick_slip": 4}[k], axis=-1)
+                                      if k != "failed" else np.mean(np.isin(ds.status_draws.values, (1, 2)), axis=-1))
+    # the variants themselves: the preset as calibrated (12.7 um at 4 A), the draws around it
+    assert ds.steady_step.values[1] == pytest.approx(12.70e-6, abs=0.1e-6)
+    assert np.all(ds.steady_step_draws.values[0] < ds.steady_step_draws.values[1])
+    assert ds.attrs["posterior_source"] == "zhao2018" and ds.attrs["posterior_draws"] == 3
+    # resume: the file and chunk 1 gone, chunk 0 kept
+    out.unlink()
+    (tmp_path / "p.nc.parts" / "chunk_000001.npz").unlink()
+    ds2, s2 = sw.run_sweep(cfg, out, chunk=4, progress=False, log=lambda m: None)
+    assert (s2["chunks_reused"], s2["chunks_computed"]) == (1, 1)
+    xr.testing.assert_identical(ds2, ds)
+    # other draws are another configuration (the hash covers the draws themselves)
+    other = sw.parse_config(POSTERIOR.replace("seed = 1", "seed = 2"), str(tmp_path / "p.toml"))
+    assert sw.config_hash(other, {}, 4, "float64") != sw.config_hash(cfg, {}, 4, "float64")
+    # an up-to-date file reports its draw lanes too
+    _, s3 = sw.run_sweep(cfg, out, chunk=4, progress=False, log=lambda m: None)
+    assert s3["up_to_date"] and s3["draw_lanes"] == 6
+
+
+def test_sweep_draws_needs_a_posterior(tmp_path, capsys):
+    path = tmp_path / "g.toml"
+    path.write_text(GRID)
+    assert main(["sweep", str(path), "--draws", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "--draws" in err and "--posterior" in err and err.count("\n") == 1
 
 
 def test_changed_config_never_reuses_stale_chunks(tmp_path):
