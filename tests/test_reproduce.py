@@ -12,7 +12,7 @@ from msidm_jax.cli import main
 from msidm_jax.reproduce import FIGURES, PAPER, paper_misses
 
 
-@pytest.mark.slow  # about 2.5 minutes: every stage of the command, with its figures
+@pytest.mark.slow  # about a minute: every stage of the command, with its figures and the posterior's bands
 def test_reproduce_quick_writes_a_consistent_report(tmp_path, capsys):
     out = tmp_path / "reproduce"
     code = main(["reproduce", "--quick", "--out", str(out)])
@@ -81,6 +81,33 @@ def test_reproduce_quick_writes_a_consistent_report(tmp_path, capsys):
     assert report["staircase_4A"]["20"]["index"] > 0.25 and report["staircase_4A"]["20"]["visible"]
     assert "The paper sees a straight line at 120 Hz" in md and "| 120 Hz |" in md
     assert "step at 4 A, 10 Hz" in printed
+    # the posterior's bands (docs/calibration.md, "What the bands mean"): the shipped posterior's draws
+    # as lanes of one engine run with the nominal current scan, every row's band numpy's quantiles of
+    # its per-draw values
+    from msidm_jax.reproduce import QUICK_DRAWS, QUICK_TRAJECTORY_DRAWS
+
+    post = report["posterior"]
+    cond = post["conditions"]
+    assert post["draws"] == QUICK_DRAWS and post["source"] == "paper calibration at preset zhao2018"
+    assert post["draw_lanes"] == QUICK_DRAWS * (len(cond["current_A"]) + len(cond["frequency_Hz"]))
+    assert post["nominal_lanes"] == len(currents) and post["lanes"] == post["draw_lanes"] + len(currents)
+    assert post["compile_seconds"] >= 0 and post["seconds"] > 0
+    assert post["trajectories"]["draws"] == QUICK_TRAJECTORY_DRAWS
+    for key, values in post["per_draw"].items():
+        v = np.asarray(values, dtype=float)
+        v = v[np.isfinite(v)]
+        assert len(v) == post["summary"][key]["n"], key
+        for q, level in (("median", 0.5), ("q05", 0.05), ("q95", 0.95)):
+            assert post["summary"][key][q] == pytest.approx(np.quantile(v, level), rel=1e-12), (key, q)
+    assert rows[step_min["quantity"]]["posterior"] == post["summary"]["step_min"]
+    assert new["posterior"] == post["summary"]["f_stair"]
+    band = post["step_vs_current"]
+    assert np.all(np.asarray(band["q05"]) <= np.asarray(band["median"])) and len(band["median"]) == len(cond["current_A"])
+    assert 0 <= post["fractions"]["steps_within_2sigma"] <= 1
+    assert "## Over the posterior" in md and "over the posterior: median [5 %, 95 %]" in md
+    assert "spread of a fitted number" in md
+    assert "posterior bands:" in printed
+    assert any(line.startswith("step at 4 A") and "posterior " in line for line in printed.splitlines())
 
 
 def _scan(statuses, frequencies=(10.0, 50.0, 100.0, 200.0)):
@@ -109,3 +136,61 @@ def test_mechanism_verdict_follows_the_switched_off_scans(ideal, rigid, opening)
         assert f"{np.sqrt(f[k - 1] * f[k]):.0f} Hz" in text, text
     if not lost or len(lost) == 1:
         assert "200 Hz" in text, text
+
+
+def test_band_conditions_scan_20_and_120_Hz_exactly():
+    from msidm_jax.reproduce import BAND_FREQUENCIES, band_conditions
+
+    for n_i, n_f in ((19, 28), (7, 14)):
+        currents, freqs = np.linspace(0.4, 4.0, n_i), np.geomspace(10.0, 200.0, n_f)
+        cb, fb, cond = band_conditions(currents, freqs)
+        assert cb[0] == 0.4 and cb[-1] == 4.0 and len(cb) == 7 and set(cb) <= set(currents)
+        assert fb[0] == 10.0 and fb[-1] == 200.0 and set(BAND_FREQUENCIES) <= set(fb)
+        assert np.all(np.diff(np.log(fb)) > np.log(1.05) * 0.99)   # no near-duplicate frequency
+        np.testing.assert_array_equal(cond["drive.frequency"], np.r_[np.full(7, 10.0), fb])
+        np.testing.assert_array_equal(cond["drive.current_max"], np.r_[cb, np.full(len(fb), 4.0)])
+
+
+def test_posterior_bands_are_the_report_numbers_of_each_draw():
+    """``posterior_bands`` on a synthetic prediction (no engine): each row's band is numpy's quantiles
+    of that number computed draw by draw, the yes/no rows are shares of the draws."""
+    from msidm_jax.calibrate.fit import max_working_frequency, staircase_frequency
+    from msidm_jax.reproduce import band_conditions, posterior_bands
+    from msidm_jax.uncertainty import Prediction
+
+    rng = np.random.default_rng(0)
+    cb, fb, cond = band_conditions(np.linspace(0.4, 4.0, 7), np.geomspace(10.0, 200.0, 14))
+    s, nc, nf = 40, len(cb), len(fb)
+    step_i = np.sort(rng.uniform(0.3e-6, 13e-6, (s, nc)), axis=1)
+    step_i[:3, 2] = 0.0                       # three draws not monotonic
+    step_f = rng.uniform(4e-6, 13e-6, (s, nf))
+    status = np.zeros((s, nc + nf), int)
+    status[:, nc:][:, fb > 100] = 4           # stick-slip lost above 100 Hz ...
+    status[:10, nc:][:, fb > 30] = 4          # ... above 30 Hz in 10 draws
+    margin = np.where(status == 4, 0.5, -0.5)
+    per = dict(steady_step=np.c_[step_i, step_f], mean_velocity=np.c_[step_i * 10, step_f * fb],
+               staircase_index=rng.uniform(0.2, 2.0, (s, nc + nf)), staircase_departure=np.ones((s, nc + nf)),
+               staircase_visible=np.ones((s, nc + nf)), preload_needed=rng.uniform(100, 800, (s, nc + nf)),
+               compression_peak=np.ones((s, nc + nf)), margin=margin, status=status,
+               num_steps=np.ones((s, nc + nf), int))
+    pred = Prediction(names=("coil.resistance",), draws=np.ones((s, 1)), conditions=cond, per_draw=per, n_cycles=8,
+                      n_transient=3, compile_seconds=0.0, seconds=0.0)
+    b = posterior_bands(pred, cb, fb, preload=500.0)
+    np.testing.assert_array_equal(b["per_draw"]["step_min"], step_i[:, 0])
+    assert b["summary"]["step_max"]["median"] == np.median(step_i[:, -1])
+    assert b["summary"]["step_min"]["q05"] == np.quantile(step_i[:, 0], 0.05)
+    f_max = [max_working_frequency(dict(frequency=fb, status=status[k, nc:], margin=margin[k, nc:]))
+             for k in range(s)]
+    np.testing.assert_array_equal(b["per_draw"]["f_max"], f_max)
+    f_stair = [staircase_frequency(dict(frequency=fb, status=status[k, nc:], speed=per["mean_velocity"][k, nc:],
+                                        staircase_index=per["staircase_index"][k, nc:],
+                                        staircase_visible=np.ones(nf, bool))) for k in range(s)]
+    np.testing.assert_array_equal(b["per_draw"]["f_stair"], f_stair)
+    assert b["summary"]["f_max"]["q95"] == np.quantile(f_max, 0.95)
+    k20, k120 = list(fb).index(20.0), list(fb).index(120.0)
+    np.testing.assert_array_equal(b["per_draw"]["staircase_index_120"], per["staircase_index"][:, nc + k120])
+    assert b["fractions"]["monotonic"] == (s - 3) / s
+    assert b["fractions"]["stick_slip_at_20Hz"] == 1.0 and status[0, nc + k20] == 0
+    assert b["fractions"]["preload_kept"] == np.mean(per["preload_needed"][:, nc:].max(axis=1) <= 500.0)
+    np.testing.assert_array_equal(b["frequency_no_stick_slip"], np.mean(status[:, nc:] == 4, axis=0))
+    np.testing.assert_array_equal(b["step_vs_current"]["q25"], np.quantile(step_i, 0.25, axis=0))
