@@ -37,7 +37,7 @@ FIGURES = ("trajectories_10Hz.png", "step_vs_current.png", "trajectories_20_120H
 # Posterior draws: through the batch engine (every band number) and through simulate() (the
 # trajectories' bands, at 20 and 120 Hz), for the full run and for --quick.
 DRAWS, QUICK_DRAWS = 200, 16
-TRAJECTORY_DRAWS, QUICK_TRAJECTORY_DRAWS = 24, 3
+TRAJECTORY_DRAWS, QUICK_TRAJECTORY_DRAWS = 18, 3  # 36 and 6 lanes: whole batches of the six trajectories
 BAND_FREQUENCIES = (20.0, 120.0)  # scanned exactly for the bands: the paper's Fig. 7
 
 
