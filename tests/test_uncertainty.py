@@ -128,6 +128,8 @@ def test_simulate_posterior_prints_median_and_interval_and_exits_as_the_run(caps
     (["--posterior", "paper"], ["--posterior", "'paper'", "zhao2018"]),
     (["--posterior", "zhao2018", "--draws", "5000"], ["--draws", "5000", "[1, 1000]"]),
     (["--posterior", "zhao2018", "--draws", "0"], ["--draws", "0", ">= 1"]),
+    (["--draws", "10"], ["--draws", "needs --posterior"]),
+    (["--seed", "1"], ["--seed", "needs --posterior"]),
 ])
 def test_simulate_posterior_refusals_name_the_option_and_range(capsys, argv, needles):
     assert main(["simulate", *argv]) == 2

@@ -13,6 +13,8 @@ from .._validation import atomic_write, check_writable, enable_x64
 from ._common import EXIT_CARE, EXIT_FAILED, EXIT_OK, UserError, build_design, finish, int_at_least, load_posterior, \
     non_negative_int, number, positive_float, positive_int
 
+DEFAULT_DRAWS = 200  # --posterior's draws unless --draws says otherwise
+
 TRAJECTORY_COLUMNS = [
     ("time_s", "t"), ("current_A", "current"),
     ("slider_position_m", "slider_position"), ("slider_velocity_m_s", "slider_velocity"),
@@ -65,9 +67,9 @@ def add_parser(sub):
                         "that msidm calibrate writes, or a preset with a shipped posterior: zhao2018), as lanes of the "
                         "batch engine, and report each result as median and 5-95 %% interval over the draws, with the "
                         "share of draws that failed or lost stick-slip")
-    s.add_argument("--draws", type=positive_int, default=200, metavar="N",
-                   help="with --posterior: how many of its draws, 1 to the draws it holds (default 200)")
-    s.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
+    s.add_argument("--draws", type=positive_int, metavar="N",
+                   help=f"with --posterior: how many of its draws, 1 to the draws it holds (default {DEFAULT_DRAWS})")
+    s.add_argument("--seed", type=non_negative_int, metavar="N",
                    help="with --posterior: which draws, when --draws is below the posterior's count, integer >= 0 "
                         "(default 0)")
     s.add_argument("--json", action="store_true", help="print the results as JSON")
@@ -277,8 +279,12 @@ def cmd_simulate(args):
         if target:
             check_writable(target)  # before anything is computed
     post = None
+    if args.posterior is None and (args.draws is not None or args.seed is not None):
+        raise UserError(f"argument {'--draws' if args.draws is not None else '--seed'}: needs --posterior FILE|PRESET")
     if args.posterior is not None:
         post = load_posterior(args.posterior, args.draws)
+        args.draws = min(DEFAULT_DRAWS, post.n_draws) if args.draws is None else args.draws
+        args.seed = args.seed or 0
         overridden = sorted(set(sets) & set(post.names))
         if overridden:
             print(f"msidm simulate: warning: --set {', '.join(overridden)}: replaced in every draw by the "
