@@ -347,6 +347,11 @@ def test_sweep_outcome():
     assert outcome(ok) == (EXIT_OK, None)   # not steady / no stick-slip lanes are results of the sweep
     code, why = outcome({**ok, "failed": 1})
     assert code == EXIT_CARE and "1 of 4" in why and "s.nc" in why
+    # under a posterior: a failed draw lane needs care too; draws without stick-slip are results
+    drawn = {**ok, "draw_lanes": 40, "draws_failed": 0, "draws_no_stick_slip": 7}
+    assert outcome(drawn) == (EXIT_OK, None)
+    code, why = outcome({**drawn, "draws_failed": 3})
+    assert code == EXIT_CARE and "3 of 40 posterior draw lanes failed" in why
 
 
 def test_optimize_outcome():
