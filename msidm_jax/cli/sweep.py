@@ -98,7 +98,8 @@ def cmd_sweep(args):
     if args.quiet:
         msg = f"msidm sweep: {summary['n_variants']} variants; {counts}" if pid == 0 else ""
     else:
-        msg = (f"msidm sweep: {summary['n_variants']} variants in {summary['n_chunks']} chunk(s) of {summary['chunk']} "
+        lanes = f" ({summary['lanes']} lanes with the posterior's draws)" if summary.get("draws") else ""
+        msg = (f"msidm sweep: {summary['n_variants']} variants{lanes} in {summary['n_chunks']} chunk(s) of {summary['chunk']} "
                f"on {summary['devices']} device(s); computed {summary['chunks_computed']}, reused "
                f"{summary['chunks_reused']}; first chunk (with compile) {summary['first_chunk_s']:.2f} s, other chunks "
                f"{summary['other_chunks_s']:.2f} s; peak memory {summary['peak_rss_bytes'] / 2**20:.0f} MiB"
