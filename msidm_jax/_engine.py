@@ -125,6 +125,9 @@ def _where_lanes(mask, new, old):
     return jax.tree.map(sel, new, old)
 
 
+LANE_MULTIPLE = 8  # lanes in flight are a multiple of this (``simulate_batch``)
+
+
 class Variant(NamedTuple):
     """What a variant brings to its lane, fixed over its run (variants or lanes on the leading axis)."""
 
@@ -364,13 +367,14 @@ def _run(design, n_cycles: int, lane_cycles, n_transient: int, settings: EngineS
     n_var = jnp.shape(design.drive.frequency)[0]
     variants = _variants(design, lane_cycles, settings, with_friction, smooth)
     atol = _atol(settings)
-    idx0 = jnp.arange(lanes)
-    v0 = _lanes_view(variants, idx0)
+    # lanes past the variants (the lane count is a multiple of LANE_MULTIPLE) start idle
+    idx0 = jnp.minimum(jnp.arange(lanes), n_var)
+    v0 = _lanes_view(variants, jnp.minimum(idx0, n_var - 1))
     zeros = jnp.zeros(n_var + 1)
     out0 = Out(rec=jnp.zeros((len(_REC), n_var + 1, n_cycles + 1)), ok=jnp.zeros(n_var + 1, bool),
                finite=jnp.zeros(n_var + 1, bool), steps=jnp.zeros(n_var + 1, lane_cycles.dtype), tension=zeros,
                tension_min=zeros)
-    carry0 = Carry(idx=idx0, v=v0, lane=_fresh(v0, n_cycles), nxt=jnp.asarray(lanes), it=jnp.asarray(0), out=out0)
+    carry0 = Carry(idx=idx0, v=v0, lane=_fresh(v0, n_cycles), nxt=jnp.minimum(lanes, n_var), it=jnp.asarray(0), out=out0)
 
     def body(c: Carry) -> Carry:
         # steps until a lane is done (or refill_every of them), then the refill, unconditionally:
@@ -417,7 +421,8 @@ def simulate_batch(design, n_cycles: int, *, lane_cycles=None, n_transient: int 
     """Simulate a batch of N variants (every design leaf of shape (N,)) for up to ``n_cycles`` cycles.
 
     ``lane_cycles`` (N,) int: cycles per variant (default all ``n_cycles``); later cycles are
-    NaN. ``lanes``: variants in flight per device (at most N per device); the rest wait in a
+    NaN. ``lanes``: variants in flight per device (at most N per device, rounded up to a multiple of
+    ``LANE_MULTIPLE``, the extra lanes idle); the rest wait in a
     queue, ordered by ``cost_estimate`` (longest first), and start as lanes finish. Traceable
     under ``jit`` in ``design`` and ``lane_cycles`` (the options are static) and
     forward-differentiable (``jax.jvp``); reverse-mode gradients come from ``simulate``.
@@ -442,7 +447,9 @@ def simulate_batch(design, n_cycles: int, *, lane_cycles=None, n_transient: int 
     order = jnp.concatenate([order, jnp.full((padded - n_var,), order[-1])])
     order = order.reshape(per_dev, n_dev).T.ravel()
     design_q, cycles_q = _lanes_view((design, lane_cycles), order)
-    n_lanes = max(1, min(lanes, per_dev))
+    # a whole number of SIMD widths: XLA runs the last lanes of a ragged count in scalar code,
+    # whose exp and log round differently, so that a variant's result would depend on its lane
+    n_lanes = -(-max(1, min(lanes, per_dev)) // LANE_MULTIPLE) * LANE_MULTIPLE
 
     def run(design, lane_cycles):
         return _run(design, n_cycles, lane_cycles, n_transient, settings, with_friction, smooth, n_lanes,
