@@ -6,7 +6,9 @@ operations: the batch is in the state (a ``_dynamics.State`` of (B,) arrays), th
 is ``_dynamics.rhs`` (the one the adaptive diffrax simulator integrates), and a finished lane
 idles. Per lane: first-same-as-last reuse of the last stage, a PI step-size controller, an
 error norm with separate absolute tolerances for positions and velocities, and steps that land
-exactly on the drive's kinks and on the rest instants where the per-cycle steps are measured.
+exactly on the drive's kinks and on the rest instants where the per-cycle steps are measured;
+with material.coupling = 'magnetoelastic', steps kept inside DP5's stability interval for the
+field mode (``FIELD_STABILITY``), without which the forward-mode tangent grows unbounded.
 docs/sweeps.md ("The engine") has the measurements behind these choices.
 """
 
@@ -69,6 +71,15 @@ _A = (
     (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
 )
 _E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
+
+# With material.coupling = 'magnetoelastic' every step is also kept to h |d(dH_e/dt)/dH_e| <= this.
+# DP5's stability interval on the negative real axis ends at 3.3066, where its amplification
+# R(h lambda) passes 1 (R(-3.0) = 0.565). Without the cap the PI controller holds the coupled
+# field mode (the current loop, forced by the rod's stress rate) at h lambda = -3.33, R = 1.04:
+# the solution stays bounded through the controller's feedback, but the tangent at the
+# stop_gradient-ed steps grows 1.04-fold per step, ~1e25 per cycle's rise at 4 A (docs/sweeps.md,
+# "Derivatives"). 3.0, not 3.3: the diagonal slope sits up to ~4 % off the mode's eigenvalue.
+FIELD_STABILITY = 3.0
 
 
 class BatchResult(eqx.Module):
@@ -242,6 +253,17 @@ def _dopri(y, k1, h, t, field):
     return y5, ks, err
 
 
+def _field_rate_and_step_limit(s: State, cmd, p):
+    """(d(field)/dt at ``s``, the largest next step that keeps the field mode inside DP5's
+    stability interval: ``FIELD_STABILITY`` / |d(dH_e/dt)/dH_e|, no derivative; inf where the slope
+    is not a finite negative number). One forward-mode evaluation gives the rate and its slope."""
+    rate, slope = jax.jvp(lambda f: field_rate_at(s._replace(field=f), cmd, p), (s.field,),
+                          (jnp.ones_like(s.field),))
+    stiff = jnp.isfinite(slope) & (slope < 0.0)
+    limit = jnp.where(stiff, FIELD_STABILITY / jnp.where(stiff, -slope, 1.0), jnp.inf)
+    return rate, jax.lax.stop_gradient(limit)
+
+
 def _record(rec, line, y5, t_stop, period, c_, rows, at_rest_stop, at_check_stop):
     """X, V, b and the departure's spread at the rest stop (column c_), X at the closing window's
     start (column c_ + 1); at the rest stop the next cycle's line (x_start, t_start, slope, d_max,
@@ -283,7 +305,11 @@ def _step(lane: Lane, v: Variant, idx, n_var, rows, atol, settings: EngineSettin
     accept = act & (en <= 1.0)
     # FSAL: the last stage is the next step's first, except after landing on a kink, where
     # the rate of the current jumps; only dH/dt = (N / l_r) dI/dt / g'(H) depends on it.
-    dfield_after = field_rate_at(State(*y5), command(t + h, drive, t + h + 1e-9 * period), p)
+    after = command(t + h, drive, t + h + 1e-9 * period)
+    if p.coupling is None:
+        dfield_after, h_limit = field_rate_at(State(*y5), after, p), None
+    else:  # the coupled field mode's stability limit for the next step (FIELD_STABILITY)
+        dfield_after, h_limit = _field_rate_and_step_limit(State(*y5), after, p)
     k7 = ks[6].at[_ROW.field].set(jnp.where(land, dfield_after, ks[6][_ROW.field]))
     # PI control: h *= safety err^-alpha err_prev^beta after an accepted step, safety err^-1/5
     # after a rejected one (one log and one exp per step; log(err_prev) is carried)
@@ -294,6 +320,8 @@ def _step(lane: Lane, v: Variant, idx, n_var, rows, atol, settings: EngineSettin
     # after landing on a stop, the controller's own proposal is kept if larger than the clipped step's
     h_next = jax.lax.stop_gradient(
         jnp.where(act, jnp.where(accept & land, jnp.maximum(h * factor, h_prop), h * factor), h_prop))
+    if h_limit is not None:  # the next step starts at y5 only if this one is accepted
+        h_next = jnp.where(act & accept, jnp.minimum(h_next, h_limit), h_next)
     landed = accept & land
     n_steps = lane.steps + act.astype(lane.steps.dtype)
     ok = lane.ok & ~(act & ((h_next < 1e-14 * period) | (n_steps > v.max_steps)))

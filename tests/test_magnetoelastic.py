@@ -202,3 +202,35 @@ def test_cli_coupling_flag_sets_the_option(monkeypatch, capsys):
     from msidm_jax.cli._common import build_design
 
     assert build_design("zhao2018", {}).material.coupling == "none"
+
+
+def test_engine_forward_derivative_of_the_4A_step_matches_central_differences():
+    """The batch engine's jacfwd of the 4 A, 10 Hz step with the coupling on equals central differences
+    in log parameters (2 %; measured 0.2 % and 0.7 %). It used to explode (~1e40 by the second cycle):
+    the PI controller held the coupled field mode just outside DP5's stability interval (amplification
+    R(h lambda) = 1.04 per step), which the solution survives through the controller's feedback but the
+    tangent at the stop_gradient-ed steps does not; the engine now keeps h |d(dH_e/dt)/dH_e| <=
+    _engine.FIELD_STABILITY (docs/sweeps.md, "Derivatives"). One compiled program: lane 0 gives the
+    derivative, lanes 1-4 the differences (+-0.1 in log: the engine's step-size noise stays below
+    0.2 % of them; they agree with a tight-tolerance engine's +-0.01 differences to 0.1 %)."""
+    names = ("coil.return_permeability", "mechanics.prestress_stiffness")
+    base = with_params(_coupled("zhao2018"), **{"drive.current_max": 4.0, "drive.frequency": 10.0})
+    x0 = jnp.log(jnp.asarray([float(mj.get_param(base, n)) for n in names]))
+    rel = 0.1
+    shifts = jnp.concatenate([jnp.zeros((1, len(names))), rel * jnp.repeat(jnp.eye(len(names)), 2, axis=0)
+                              * jnp.tile(jnp.asarray([1.0, -1.0]), len(names))[:, None]])
+
+    def steps(logx):  # the steady step of every lane, lanes at logx + shifts
+        lx = logx[None] + shifts
+        d = mj.set_params(mj.broadcast_design(base, lx.shape[0]), **{n: jnp.exp(lx[:, j]) for j, n in enumerate(names)})
+        return mj.simulate_batch(d, 2, n_transient=1, smooth=False).steady_step
+
+    def with_value(x):
+        s = steps(x)
+        return s, s
+
+    jac, value = jax.jit(jax.jacfwd(with_value, has_aux=True))(x0)  # one loop: the values are its primal
+    value, jac = np.asarray(value), np.asarray(jac)[0]
+    fd = (value[1::2] - value[2::2]) / (2 * rel)
+    assert np.all(np.isfinite(jac))
+    np.testing.assert_allclose(jac, fd, rtol=0.02)
