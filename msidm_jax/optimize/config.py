@@ -17,11 +17,14 @@ from .._params import ALIASES, STATIC_OPTIONS, ParameterError, preset, set_param
 from .._validation import ConfigError, choice, number, parse_toml, read_text, unknown_key
 from .envelope import ENVELOPE_KEYS, Envelope
 from .problem import METRIC_NAMES, OPTIMIZER_RANGES, Problem, Term, Variable
+from .robust import POSTERIOR_RANGES, ROBUST_RANGES, Robust, Uncertainty, load_posterior
 
 TOP_KEYS = {"problem", "baseline", "variables", "envelope", "limits", "objective", "constraint", "fidelity",
-            "verify", "optimizer", "pareto"}
+            "verify", "optimizer", "pareto", "posterior", "robust"}
 TERM_KEYS = {"metric", "current", "frequency", "goal", "target", "scale", "weight", "measure", "min", "max",
-             "label", "step"}
+             "label", "step", "statistic", "q", "k", "p"}
+POSTERIOR_KEYS = {"source"} | set(POSTERIOR_RANGES)
+ROBUST_KEYS = {"statistic"} | set(ROBUST_RANGES)
 OPTIMIZER_KEYS = set(OPTIMIZER_RANGES) | {"schedule"}
 
 
@@ -65,7 +68,7 @@ def _fidelity(path, key, table, default: ob.Fidelity):
     return default._replace(**kw)
 
 
-def _term(path, key, table, amp, *, constraint):
+def _term(path, key, table, amp, *, constraint, robust=None):
     _table(path, key, table, TERM_KEYS)
     if "metric" not in table:
         raise ConfigError(path, f"{key}.metric", f"missing; use one of {', '.join(METRIC_NAMES)}")
@@ -85,6 +88,20 @@ def _term(path, key, table, amp, *, constraint):
         kw["step"] = number(path, f"{key}.step", table["step"], 0.0, 1.0, lo_open=True)
     if "measure" in table:
         kw["measure"] = table["measure"]
+    # Robust statistics: the term's own, else the [robust] table's defaults (Term checks the values,
+    # Problem which go with which term).
+    for k in ("statistic", "q", "k", "p"):
+        if k in table:
+            kw[k] = table[k]
+    if robust is not None:
+        if constraint:
+            kw.setdefault("p", robust.p)
+        else:
+            kw.setdefault("statistic", robust.statistic)
+            if kw["statistic"] == "quantile":
+                kw.setdefault("q", robust.q)
+            elif kw["statistic"] == "mean_std":
+                kw.setdefault("k", robust.k)
     if constraint:
         for k in ("goal", "target"):
             if k in table:
@@ -166,15 +183,32 @@ def parse_config(data: dict, path: str = "<config>") -> Problem:
     except ParameterError as exc:
         raise ConfigError(path, "baseline.set", str(exc)) from None
 
+    posterior = robust = None
+    if "posterior" in data:
+        post_t = dict(_table(path, "posterior", data["posterior"], POSTERIOR_KEYS))
+        if "source" not in post_t:
+            raise ConfigError(path, "posterior.source", "missing: a preset with a shipped posterior (\"zhao2018\") "
+                                                        "or a posterior file (msidm calibrate's posterior.json)")
+        try:
+            post = load_posterior(post_t["source"], os.path.dirname(os.path.abspath(path)) if path != "<config>"
+                                  else None)
+        except ConfigError as exc:
+            raise exc.located(path) from None
+        posterior = _build(path, None, Uncertainty, post=post, **post_t)
+    if "robust" in data:
+        robust = _build(path, None, Robust, **_table(path, "robust", data["robust"], ROBUST_KEYS))
+
     variables = _variables(path, data.get("variables"))
     objs = data.get("objective")
     if objs is not None and not isinstance(objs, list):
         raise ConfigError(path, "objective", "must be an array of tables: write [[objective]]")
-    objectives = tuple(_term(path, f"objective[{i}]", t, amp, constraint=False) for i, t in enumerate(objs or []))
+    objectives = tuple(_term(path, f"objective[{i}]", t, amp, constraint=False, robust=robust)
+                       for i, t in enumerate(objs or []))
     cons = data.get("constraint", [])
     if not isinstance(cons, list):
         raise ConfigError(path, "constraint", "must be an array of tables: write [[constraint]]")
-    constraints = tuple(_term(path, f"constraint[{i}]", t, amp, constraint=True) for i, t in enumerate(cons))
+    constraints = tuple(_term(path, f"constraint[{i}]", t, amp, constraint=True, robust=robust)
+                        for i, t in enumerate(cons))
 
     fidelity = _fidelity(path, "fidelity", data.get("fidelity", {}), ob.FAST)
     verify = _fidelity(path, "verify", data.get("verify", {}), ob.TIGHT)
@@ -186,7 +220,8 @@ def parse_config(data: dict, path: str = "<config>") -> Problem:
         kw["pareto_weights"] = tuple(w)
     return _build(path, None, Problem, name=name, description=description, baseline=design, variables=variables,
                   objectives=objectives, constraints=constraints, envelope=env, amplifier_current=amp,
-                  fidelity=fidelity, verify=verify, validity=tuple(validity), validity_weight=validity_weight, **kw)
+                  fidelity=fidelity, verify=verify, validity=tuple(validity), validity_weight=validity_weight,
+                  posterior=posterior, robust=robust, **kw)
 
 
 def load_config(path: str) -> Problem:

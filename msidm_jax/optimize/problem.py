@@ -24,6 +24,8 @@ from .._limits import LIMIT_NAMES, LIMITS
 from .._validation import ConfigError, choice, number
 from .._params import DERIVED, get_param, set_params
 from .envelope import CONSTRAINED_ORDER, GEOMETRY_ONLY, Envelope, envelope_usage, interval
+from .robust import ROBUST_RANGES, STATISTICS, Robust, Uncertainty, chance_value, draw_values, objective_statistic
+from .robust import quantile, with_draw
 
 # The metrics a term can name: those of ``objectives.METRICS`` whose arguments a Term gives (see
 # ``metric_value``; the metrics under an axial load need a ``load`` that a Term does not have).
@@ -70,9 +72,22 @@ class Term:
     minimum: float | None = None
     maximum: float | None = None
     label: str = ""
+    # Robust problems only (``[robust]``; ``robust``): an objective's statistic over the draws and its
+    # q or k, a constraint's chance level p. None: a point problem's term.
+    statistic: str | None = None
+    q: float | None = None
+    k: float | None = None
+    p: float | None = None
 
     def __post_init__(self):
         choice(None, "metric", self.metric, METRIC_NAMES)
+        if self.statistic is not None:
+            choice(None, "statistic", self.statistic, STATISTICS)
+        for key in ("q", "k", "p"):
+            if getattr(self, key) is not None:
+                lo, hi, lo_open, hi_open, _ = ROBUST_RANGES[key]
+                object.__setattr__(self, key, number(None, key, getattr(self, key), lo, hi, lo_open=lo_open,
+                                                     hi_open=hi_open))
         choice(None, "goal", self.goal, GOALS + ("constraint",))
         choice(None, "scale", self.scale, ("log", "linear"))
         choice(None, "measure", self.measure, ("r2", "max_deviation"))
@@ -107,6 +122,8 @@ class Problem:
     pareto_weights: tuple | None = None  # weight of objective 0; objective 1 gets 1 - w
     validity: tuple = LIMIT_NAMES        # validity limits (_limits.LIMITS) enforced as penalties; () for none
     validity_weight: float = 100.0       # as a metric constraint's default weight
+    posterior: Uncertainty | None = None  # [posterior]: the report evaluates every design under its draws
+    robust: Robust | None = None         # [robust]: the loss is a statistic over a fixed set of draws
 
     def __post_init__(self):
         object.__setattr__(self, "variables", ordered(self.variables))
@@ -159,6 +176,7 @@ class Problem:
                 raise ConfigError(None, f"variables.{v.name}",
                                   "is a variable only with the baseline in winding.mode = 'geometry' (turns and "
                                   "masses given directly do not follow it)")
+        self._check_robust()
         if geometric and self.envelope.max_total_mass is not None:
             raise ConfigError(None, "envelope.max_total_mass", "not supported in winding.mode = 'geometry' (the "
                                                                "masses follow from the dimensions)")
@@ -169,6 +187,57 @@ class Problem:
             if g > 0:
                 raise ConfigError(None, "envelope", f"infeasible: the {cname.replace('_', ' ')} constraint is violated "
                                                     f"by {g:.3g} (SI) even with every variable at its lower bound")
+
+    def _check_robust(self):
+        """A robust problem: a posterior, a statistic on every objective (minimize or maximize) and a
+        chance level on every constraint (one bound each); a point problem: none of them."""
+        terms = [(f"objective[{i}]", t) for i, t in enumerate(self.objectives)] + \
+                [(f"constraint[{i}]", t) for i, t in enumerate(self.constraints)]
+        if self.robust is None:
+            for key, t in terms:
+                for name in ("statistic", "q", "k", "p"):
+                    if getattr(t, name) is not None:
+                        raise ConfigError(None, f"{key}.{name}", "only used in a robust problem: add a [robust] table")
+            return
+        if self.posterior is None:
+            raise ConfigError(None, "posterior", "missing: [robust] draws from the [posterior] table's posterior "
+                                                 "(source = \"zhao2018\" or a posterior file)")
+        for key, t in terms:
+            if t.goal == "constraint":
+                if t.p is None:
+                    raise ConfigError(None, f"{key}.p", "missing: the chance level P(within the bound) >= p")
+                if t.minimum is not None and t.maximum is not None:
+                    raise ConfigError(None, key, "a robust [[constraint]] takes min or max, not both (each bound "
+                                                 "is its own chance constraint: write two [[constraint]] tables)")
+                for name in ("statistic", "q", "k"):
+                    if getattr(t, name) is not None:
+                        raise ConfigError(None, f"{key}.{name}", "not used in a [[constraint]]; its chance "
+                                                                 "level is p")
+                continue
+            if t.statistic is None:
+                raise ConfigError(None, f"{key}.statistic", f"missing; use one of {', '.join(STATISTICS)}")
+            if t.goal == "target":
+                raise ConfigError(None, f"{key}.goal", "'target' has no robust form here (its spread is two-"
+                                                       "sided): use minimize or maximize, or two chance "
+                                                       "[[constraint]] tables around the target")
+            need, other = ("q", "k") if t.statistic == "quantile" else ("k", "q")
+            if getattr(t, need) is None:
+                raise ConfigError(None, f"{key}.{need}", f"missing (statistic = {t.statistic!r})")
+            if getattr(t, other) is not None:
+                raise ConfigError(None, f"{key}.{other}", f"not used with statistic = {t.statistic!r}")
+            if t.p is not None:
+                raise ConfigError(None, f"{key}.p", "only used in a [[constraint]] (its chance level)")
+
+    def robust_draws(self):
+        """(names, values (draws, m)): the parameter values of the optimizer's fixed draws
+        (``robust.draw_values``: the design variables and derived values left out)."""
+        return draw_values(self.posterior.post, self.search_baseline, self.names, self.robust.draws,
+                           self.robust.seed)
+
+    def evaluation_draws(self):
+        """(names, values): the report's draws (``posterior.draws`` of them, its seed)."""
+        return draw_values(self.posterior.post, self.search_baseline, self.names, self.posterior.draws,
+                           self.posterior.seed)
 
     @property
     def search_baseline(self):
@@ -302,6 +371,22 @@ def soft_log(x, x0):
     return jnp.where(x > x0, jnp.log(jnp.maximum(x, x0)), math.log(x0) + (x - x0) / x0)
 
 
+def soft_log_inverse(y, x0):
+    """The inverse of ``soft_log``: x with soft_log(x, x0) = y."""
+    return jnp.where(y > math.log(x0), jnp.exp(jnp.maximum(y, math.log(x0))), x0 * (1.0 + y - math.log(x0)))
+
+
+def robust_value(term: Term, stat):
+    """An objective's statistic over the draws (of its loss contributions) back in the metric's unit:
+    the inverse of the term's monotone map, so that ``objective_term(term, robust_value(term, s)) == s``
+    (a magnitude for a minimized log term)."""
+    if term.scale == "linear":
+        return stat if term.goal == "minimize" else -stat
+    if term.goal == "minimize":
+        return jnp.exp(stat)
+    return soft_log_inverse(-stat, 1e-15)
+
+
 def objective_term(term: Term, value):
     if term.scale == "linear":
         if term.goal == "minimize":
@@ -332,15 +417,13 @@ def penalty(term: Term, value):
     return term.weight * p
 
 
-def loss_terms(problem: Problem, u, weights):
-    """(loss, aux) of one start: weights (n_objectives,) multiply the objective terms."""
-    design, values = to_design(problem, u)
-    fid = problem.fidelity
-    # One simulation per distinct metric: the validity limits' run (the design's own drive, rod force
-    # tracked) also gives the step there; a constraint on an objective's metric reuses its value.
+def design_values(problem: Problem, design, fidelity):
+    """(objective values, constraint values, limit ratios) of one design at a fidelity: one
+    simulation per distinct metric. The validity limits' run (the design's own drive, rod force
+    tracked) also gives the step there; a constraint on an objective's metric reuses its value."""
     ratios, own_step = jnp.zeros((0,)), None
     if problem.validity:
-        sim = ob.run(design, fid, track_tension=True)
+        sim = ob.run(design, fidelity, track_tension=True)
         ratios, own_step = ob.limit_ratios(design, sim, problem.validity), sim.steady_step
     cache = {}
 
@@ -350,22 +433,50 @@ def loss_terms(problem: Problem, u, weights):
             if own_step is not None and term.metric in ("step", "speed") and at_own_drive(problem, term):
                 cache[key] = own_step if term.metric == "step" else own_step * design.drive.frequency
             else:
-                cache[key] = metric_value(term, design, fid, problem.amplifier_current)
-        return cache[key]
+                cache[key] = metric_value(term, design, fidelity, problem.amplifier_current)
+        return jnp.asarray(cache[key], dtype=float)
 
-    obj_vals, con_vals = [], []
+    obj = [value(t) for t in problem.objectives]
+    con = [value(t) for t in problem.constraints]
+    return (jnp.stack(obj), jnp.stack(con) if con else jnp.zeros((0,)), ratios)
+
+
+def drawn_values(problem: Problem, design, fidelity, names, draws):
+    """``design_values`` of the design under each draw (rows of ``draws``, the parameters ``names``):
+    one vmapped batch, lane k the k-th draw, the design shared. Leaves gain a leading draw axis."""
+    return jax.vmap(lambda v: design_values(problem, with_draw(design, names, v), fidelity))(jnp.asarray(draws))
+
+
+def robust_terms(problem: Problem, obj, con, ratios):
+    """(objective values, constraint values, limit ratios) of a robust problem from per-draw ones
+    (leading axis the draws): each objective's robust value in its unit (``robust_value``: its
+    statistic over the draws, so that ``objective_term`` of it is that statistic), each constraint's
+    chance value, each limit ratio's ``limits_p`` quantile."""
+    o = jnp.stack([robust_value(t, objective_statistic(t, objective_term(t, obj[:, j])))
+                   for j, t in enumerate(problem.objectives)])
+    c = jnp.stack([chance_value(t, con[:, j]) for j, t in enumerate(problem.constraints)]) \
+        if problem.constraints else jnp.zeros((0,))
+    r = jnp.stack([quantile(jnp.where(jnp.isfinite(ratios[:, j]), ratios[:, j], jnp.inf), problem.robust.limits_p)
+                   for j in range(ratios.shape[1])]) if ratios.shape[1] else jnp.zeros((0,))
+    return o, c, r
+
+
+def loss_terms(problem: Problem, u, weights):
+    """(loss, aux) of one start: weights (n_objectives,) multiply the objective terms. A robust
+    problem evaluates the design under its fixed draws (one batch) and uses ``robust_terms``."""
+    design, values = to_design(problem, u)
+    if problem.robust is None:
+        obj, con, ratios = design_values(problem, design, problem.fidelity)
+    else:
+        names, draws = problem.robust_draws()
+        obj, con, ratios = robust_terms(problem, *drawn_values(problem, design, problem.fidelity, names, draws))
     loss = 0.0
     for k, term in enumerate(problem.objectives):
-        m = value(term)
-        obj_vals.append(m)
-        loss = loss + weights[k] * term.weight * objective_term(term, m)
-    for term in problem.constraints:
-        m = value(term)
-        con_vals.append(m)
-        loss = loss + penalty(term, m)
+        loss = loss + weights[k] * term.weight * objective_term(term, obj[k])
+    for j, term in enumerate(problem.constraints):
+        loss = loss + penalty(term, con[j])
     loss = loss + validity_penalty(problem, design, ratios)
-    aux = dict(objectives=jnp.stack(obj_vals), constraints=jnp.stack(con_vals) if con_vals else jnp.zeros((0,)),
-               values=jnp.stack([values[n] for n in problem.names]), limits=ratios)
+    aux = dict(objectives=obj, constraints=con, values=jnp.stack([values[n] for n in problem.names]), limits=ratios)
     return loss, aux
 
 

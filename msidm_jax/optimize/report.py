@@ -193,9 +193,16 @@ def write_metrics(problem, summary, path):
     lines.append("| quantity | " + " | ".join(heads) + " |")
     lines.append("|---|" + "---|" * len(heads))
     b = summary["baseline"]
+    robust = summary.get("robust")
+    what = (f"robust over the optimizer's {robust['draws']} draws, verified" if robust
+            else "objective/constraint, verified")
     for k in b["terms"]:
-        lines.append(f"| {k} (objective/constraint, verified) | {_fmt(b['terms'][k])} | "
+        lines.append(f"| {k} ({what}) | {_fmt(b['terms'][k])} | "
                      + " | ".join(_fmt(o["terms"][k]) for o in opts) + " |")
+    if robust:
+        for k in b["nominal_terms"]:
+            lines.append(f"| {k} (nominal: the calibrated values, verified) | {_fmt(b['nominal_terms'][k])} | "
+                         + " | ".join(_fmt(o["nominal_terms"][k]) for o in opts) + " |")
     if len(opts) == 1:
         for k, v in opts[0]["optimizer_terms"].items():
             lines.append(f"| {k} (optimizer's own value, fast fidelity) | | {_fmt(v)} |")
@@ -222,7 +229,52 @@ def write_metrics(problem, summary, path):
     if problem.constraints:
         lines.append("| constraints met (verified) | | " + " | ".join(_fmt(all(o["constraints_met"])) for o in opts)
                      + " |")
+    if "posterior" in summary:
+        lines += posterior_lines(summary, heads)
     _write_text(path, "\n".join(lines) + "\n")
+
+
+def _interval(row, scale=1.0):
+    return (f"{row['median'] * scale:.4g} [{row['lo'] * scale:.4g}, {row['hi'] * scale:.4g}]"
+            + (f" ({row['n'] - row['finite']} draws failed)" if row["finite"] < row["n"] else ""))
+
+
+def posterior_lines(summary, heads):
+    """Markdown lines: every design's terms and enforced limits under the posterior's evaluation draws,
+    the median and central interval beside the nominal value, and each constraint's fraction met."""
+    post = summary["posterior"]
+    entries = [summary["baseline"]] + summary["optimized"]
+    ev = [e["posterior"] for e in entries]
+    pct = (1 - post["level"]) / 2 * 100
+    lines = ["", f"## Under the posterior ({ev[0]['draws']} draws of {post['source']}, {post['method']})", "",
+             f"Each design simulated at the verification fidelity under each draw (lanes of one batch); the "
+             f"values varied: {', '.join(ev[0]['varied']) or 'none'} (the design variables, and the values the "
+             f"design derives, are the design's). Median [{pct:g} %, {100 - pct:g} %] over the draws; the "
+             "nominal value is the design's own calibrated one. The interval is the calibration's parameter "
+             "uncertainty only, not the model's form error (docs/optimization.md, \"Optimization under the "
+             "posterior\").", "",
+             "| quantity | " + " | ".join(f"{h}: nominal | {h}: median [{pct:g} %, {100 - pct:g} %]" for h in heads)
+             + " |", "|---|" + "---|---|" * len(heads)]
+    for lab in ev[0]["terms"]:
+        cells = []
+        for e, x in zip(entries, ev):
+            nominal = e.get("nominal_terms", e["terms"])[lab]
+            cells += [_fmt(nominal), _interval(x["terms"][lab])]
+        lines.append(f"| {lab} | " + " | ".join(cells) + " |")
+        if "fraction_met" in ev[0]["terms"][lab]:
+            need = f" (chance level {ev[0]['terms'][lab]['p']:g})" if "p" in ev[0]["terms"][lab] else ""
+            lines.append(f"| {lab}: fraction of draws meeting it{need} | "
+                         + " | ".join(f" | {x['terms'][lab]['fraction_met']:.3f}" for x in ev) + " |")
+    for name in ev[0]["limits"]:
+        lines.append(f"| limit {name} (value / bound) | " + " | ".join(
+            f"{e['limits']['rows'][[r['name'] for r in e['limits']['rows']].index(name)]['ratio']:.4g} | "
+            f"{_interval(x['limits'][name])}, within in {x['limits'][name]['fraction_within']:.3f}"
+            for e, x in zip(entries, ev)) + " |")
+    short = [lab for lab, row in ev[-1]["terms"].items() if "p" in row and row["fraction_met"] < row["p"]]
+    if short and summary.get("robust"):
+        lines += ["", "Out of sample: the chance constraint(s) " + "; ".join(short) + " hold on the optimizer's "
+                  f"{summary['robust']['draws']} draws but are met by fewer than p of these draws."]
+    return lines
 
 
 def write_history(problem, res, path):

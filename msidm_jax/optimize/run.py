@@ -18,7 +18,9 @@ import optax
 
 from .. import objectives as ob
 from .envelope import CONSTRAINED_ORDER, envelope_usage
-from .problem import Problem, enforced, from_design, loss_terms, metric_value, term_label, to_design
+from .problem import (Problem, drawn_values, enforced, from_design, loss_terms, metric_value, robust_terms,
+                      term_label, to_design)
+from .robust import summarize
 from .._params import get_param
 from . import report
 
@@ -153,8 +155,13 @@ def run_adam(problem: Problem, *, log=print) -> Result:
 _VERIFY_CACHE: dict = {}
 
 
-def verify_terms(problem: Problem, design):
-    """Objective and constraint metrics of a design at the verification fidelity (floats)."""
+def verify_terms(problem: Problem, design, nominal: bool = False):
+    """Objective and constraint metrics of a design at the verification fidelity (floats); for a
+    robust problem their robust values over the optimizer's draws (``problem.robust_terms``), unless
+    ``nominal`` (the design's own calibrated values, no draws)."""
+    if problem.robust is not None and not nominal:
+        o, c, _ = verify_robust(problem, design)
+        return [float(x) for x in np.concatenate([o, c])]
     # Everything the compiled function reads from the problem (a wrong key reuses another's function).
     key = (problem.objectives, problem.constraints, problem.verify, problem.amplifier_current)
     if key not in _VERIFY_CACHE:
@@ -163,6 +170,77 @@ def verify_terms(problem: Problem, design):
             [jnp.asarray(metric_value(t, d, problem.verify, problem.amplifier_current), dtype=float)
              for t in terms]))
     return [float(x) for x in _VERIFY_CACHE[key](ob.as_arrays(design))]
+
+
+def _drawn_function(problem: Problem, names, kind):
+    """The jitted per-draw ``design_values`` at the verification fidelity (``kind`` "robust": reduced to
+    ``robust_terms``; "draws": the per-draw values), cached on everything it reads from the problem."""
+    key = (kind, problem.objectives, problem.constraints, problem.verify, problem.amplifier_current,
+           problem.validity, names, problem.robust)
+    if key not in _VERIFY_CACHE:
+        def f(d, draws):
+            per = drawn_values(problem, d, problem.verify, names, draws)
+            return robust_terms(problem, *per) if kind == "robust" else per
+        _VERIFY_CACHE[key] = jax.jit(f)
+    return _VERIFY_CACHE[key]
+
+
+def verify_robust(problem: Problem, design):
+    """(objectives, constraints, limit ratios) of a robust problem's design at the verification
+    fidelity: its robust values over the optimizer's own fixed draws (numpy)."""
+    names, draws = problem.robust_draws()
+    out = _drawn_function(problem, names, "robust")(ob.as_arrays(design), jnp.asarray(draws))
+    return tuple(np.asarray(x) for x in out)
+
+
+def evaluate_posterior(problem: Problem, design, log=None) -> dict:
+    """A design under the ``[posterior]`` table's evaluation draws at the verification fidelity (vmapped
+    in chunks of ``posterior.chunk`` draws): every objective and constraint metric's median and
+    central ``posterior.level`` interval over the draws, each constraint's fraction of draws within
+    its bounds, each enforced validity limit's ratio (median, interval, fraction within)."""
+    unc = problem.posterior
+    names, draws = problem.evaluation_draws()
+    f = _drawn_function(problem, names, "draws")
+    n, chunk = draws.shape[0], min(unc.chunk, draws.shape[0])
+    d = ob.as_arrays(design)
+    parts = []
+    t0 = time.perf_counter()
+    for start in range(0, n, chunk):
+        block = draws[start:start + chunk]
+        pad = chunk - block.shape[0]
+        if pad:  # one compiled shape: repeat the last draw, then drop the copies
+            block = np.concatenate([block, np.repeat(block[-1:], pad, axis=0)])
+        out = f(d, jnp.asarray(block))
+        parts.append([np.asarray(x)[:chunk - pad] for x in out])
+    obj, con, ratios = (np.concatenate([p[j] for p in parts]) for j in range(3))
+    seconds = time.perf_counter() - t0
+    labels = [term_label(t) for t in problem.objectives + problem.constraints]
+    terms = {}
+    for j, t in enumerate(problem.objectives):
+        terms[labels[j]] = summarize(obj[:, j], unc.level)
+    for j, t in enumerate(problem.constraints):
+        v = con[:, j]
+        row = summarize(v, unc.level)
+        ok = np.isfinite(v)
+        if t.minimum is not None:
+            ok &= v >= t.minimum
+        if t.maximum is not None:
+            ok &= v <= t.maximum
+        row["fraction_met"] = float(np.mean(ok))
+        if t.p is not None:
+            row["p"] = t.p
+        terms[labels[len(problem.objectives) + j]] = row
+    applies = set(enforced(problem, design))
+    limits = {}
+    for j, name in enumerate(problem.validity):
+        if name in applies:
+            row = summarize(ratios[:, j], unc.level)
+            row["fraction_within"] = float(np.mean(np.isfinite(ratios[:, j]) & (ratios[:, j] <= 1.0)))
+            limits[name] = row
+    if log:
+        log(f"  under the posterior: {n} draws in {seconds:.0f} s")
+    return {"draws": int(n), "seed": unc.seed, "level": unc.level, "varied": list(names), "terms": terms,
+            "limits": limits, "seconds": seconds}
 
 
 _LIMITS_CACHE: dict = {}
@@ -202,12 +280,18 @@ def verified_score(problem: Problem, design, weights):
     from .problem import objective_term, penalty
 
     values = verify_terms(problem, design)
+    if problem.robust is not None:  # the limits at their chance level over the optimizer's draws
+        ratios = verify_robust(problem, design)[2]
+        applies = set(enforced(problem, design))
+        broken = sum(1 for name, r in zip(problem.validity, ratios) if name in applies and r > 1.0)
+    else:
+        broken = len(verify_limits(problem, design)["broken"])
     n_obj = len(problem.objectives)
     loss = sum(float(w) * t.weight * float(objective_term(t, v))
                for w, t, v in zip(weights, problem.objectives, values[:n_obj]))
     loss += sum(float(penalty(t, v)) for t, v in zip(problem.constraints, values[n_obj:]))
     unmet = sum(not constraint_met(t, v) for t, v in zip(problem.constraints, values[n_obj:]))
-    return unmet + len(verify_limits(problem, design)["broken"]), loss
+    return unmet + broken, loss
 
 
 def pick_built(problem: Problem, design, weights, log=print):
@@ -224,6 +308,15 @@ def pick_built(problem: Problem, design, weights, log=print):
             f"{bad} constraints/limits not met, verified loss {loss:.5g}")
     log(f"  kept the {float(candidates[k].winding.wire_diameter) * 1e3:g} mm wire")
     return candidates[k]
+
+
+def _statistic_text(term) -> str:
+    """How a robust term enters the loss, in words (report and summary)."""
+    if term.goal == "constraint":
+        return f"chance: P(within) >= {term.p:g} (the metric's {1 - term.p if term.minimum is not None else term.p:g}-quantile)"
+    if term.statistic == "quantile":
+        return f"{term.q:g}-quantile of the loss contribution"
+    return f"mean + {term.k:g} sd of the loss contribution"
 
 
 def run_problem(problem: Problem, out_dir: str, *, log=print, progress=True) -> dict:
@@ -281,6 +374,18 @@ def run_problem(problem: Problem, out_dir: str, *, log=print, progress=True) -> 
                          base.winding).items()}},
         "optimized": [],
     }
+    if problem.robust is not None:
+        names, draws = problem.robust_draws()
+        summary["robust"] = {**dataclasses.asdict(problem.robust), "varied": list(names), "posterior": problem.posterior.source,
+                             "statistics": {lab: _statistic_text(t) for lab, t in
+                                            zip(labels, problem.objectives + problem.constraints)}}
+    if problem.posterior is not None:
+        summary["posterior"] = {"source": problem.posterior.source, "method": problem.posterior.post.method,
+                                "posterior_draws": problem.posterior.post.n_draws, "draws": problem.posterior.draws,
+                                "seed": problem.posterior.seed, "level": problem.posterior.level}
+        log(f"evaluating the baseline and the optimized design(s) under the posterior "
+            f"({min(problem.posterior.draws, problem.posterior.post.n_draws)} draws, verification fidelity) ...")
+        summary["baseline"]["posterior"] = evaluate_posterior(problem, base, log)
     for k, (i, d) in enumerate(zip(picks, designs)):
         cons_ok = [constraint_met(t, v) for t, v in zip(problem.constraints, terms_v[k][len(problem.objectives):])]
         summary["optimized"].append({
@@ -296,5 +401,13 @@ def run_problem(problem: Problem, out_dir: str, *, log=print, progress=True) -> 
                 {n: float(get_param(d, n)) for n in CONSTRAINED_ORDER}, problem.envelope,
                 d.winding).items()},
         })
+        if problem.posterior is not None:
+            summary["optimized"][-1]["posterior"] = evaluate_posterior(problem, d, log)
+        if problem.robust is not None:
+            summary["optimized"][-1]["nominal_terms"] = dict(zip(labels, verify_terms(problem, d, nominal=True)))
+            summary["optimized"][-1]["robust_limits"] = dict(zip(problem.validity, map(float, verify_robust(problem, d)[2])))
+    if problem.robust is not None:
+        summary["baseline"]["nominal_terms"] = dict(zip(labels, verify_terms(problem, base, nominal=True)))
+        summary["baseline"]["robust_limits"] = dict(zip(problem.validity, map(float, verify_robust(problem, base)[2])))
     report.write_all(problem, res, summary, base, designs, out_dir, log)
     return summary
