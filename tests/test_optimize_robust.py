@@ -265,18 +265,12 @@ def _bad(text, key, fragment):
     (lambda t: t.replace('source = "zhao2018"', 'source = "paper"'), "posterior.source", "no shipped posterior"),
     (lambda t: t.replace('source = "zhao2018"', 'source = "missing/posterior.json"'), "posterior.source", "not found"),
     (lambda t: t.replace("draws = 9", "draws = 0"), "posterior.draws", "0 is outside the allowed range [1, 100000]"),
-    (lambda t: t + "\n[posterior]\n", "posterior", ""),  # a second [posterior] table is not TOML
     (lambda t: t.replace('[posterior]\nsource = "zhao2018"', "[posterior]"), "posterior.source", "missing"),
     (lambda t: t.replace('[posterior]\nsource = "zhao2018"\ndraws = 9\nchunk = 4\n', ""), "posterior",
      "missing: [robust] draws from the [posterior]"),
 ])
 def test_bad_robust_configs_name_the_key_the_value_and_the_range(edit, key, fragment):
-    text = edit(ROBUST)
-    try:
-        tomllib.loads(text)
-    except tomllib.TOMLDecodeError:
-        return  # not a config error: the TOML reader refuses it (test_optimize covers that exit)
-    _bad(text, key, fragment)
+    _bad(edit(ROBUST), key, fragment)
 
 
 def test_robust_keys_need_a_robust_table():
