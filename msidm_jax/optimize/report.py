@@ -272,8 +272,9 @@ def posterior_lines(summary, heads):
             for e, x in zip(entries, ev)) + " |")
     short = [lab for lab, row in ev[-1]["terms"].items() if "p" in row and row["fraction_met"] < row["p"]]
     if short and summary.get("robust"):
-        lines += ["", "Out of sample: the chance constraint(s) " + "; ".join(short) + " hold on the optimizer's "
-                  f"{summary['robust']['draws']} draws but are met by fewer than p of these draws."]
+        lines += ["", "Out of sample: the chance constraint(s) " + "; ".join(short) + " are met by a fraction "
+                  f"below their p of these draws (the optimizer held them on its own {summary['robust']['draws']} "
+                  "draws only; see the verified robust values above)."]
     return lines
 
 
