@@ -13,6 +13,13 @@ bracket (one engine run, a lane per load) and keeps the interval of the first si
 (s falls with F), so the bracket shrinks by points - 1 per round; a last run at the two ends
 gives the secant root and the slope ds/dF.
 
+Many designs at once (``stall_load_batch``, values only): the same bracket and the same search,
+every design's loads of a round lanes of one engine run (B designs x ``points`` loads), so the
+whole batch takes ``rounds`` engine runs. Each round after the first evaluates only the bracket's
+``points`` interior points (its ends are known), and a known step at one load (``start``: the
+unloaded step of a sweep that has already run) halves the first bracket: the root lies on the side
+of that load where the step changes sign.
+
 Gradient (implicit-function theorem): s(p, F*(p)) = 0 gives dF*/dp = -(ds/dp) / (ds/dF). The
 returned value is F* - (s_p - stop_gradient(s_p)) / stop_gradient(ds/dF), whose value is F* and
 whose derivative is the IFT's, where s_p is the steady step at F* from ``simulate`` (so reverse
@@ -36,12 +43,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _friction, _metrics
-from ._engine import EngineSettings, broadcast_design, simulate_batch
+from ._engine import DEFAULT_LANES, EngineSettings, broadcast_design, simulate_batch
 from ._params import set_params
 from ._simulate import simulate
 
 __all__ = ["STALL_SETTINGS", "StallLoad", "STALL_STATUS", "gravity_load", "load_bracket", "steps_under_load",
-           "stall_load"]
+           "stall_load", "stall_load_batch"]
 
 # Tighter than the sweep's default (rtol 1e-6): the root is read off a difference of steps.
 STALL_SETTINGS = EngineSettings(rtol=1e-8, atol_position=1e-13, atol_velocity=1e-9)
@@ -192,3 +199,97 @@ def _steady_step_jitted(n_cycles, n_transient, rtol, atol, mode):
 def _search_jitted(n_cycles, n_transient, settings, points, rounds, smooth):
     """``_search`` compiled once per option set (for concrete designs)."""
     return jax.jit(lambda d: _search(d, n_cycles, n_transient, settings, points, rounds, smooth))
+
+
+@functools.cache
+def _engine_jitted(n_cycles, n_transient, settings, smooth, lanes, mesh):
+    """``simulate_batch``'s steady steps and status, compiled once per option set (and batch size)."""
+    def run(design):
+        res = simulate_batch(design, n_cycles, n_transient=n_transient, settings=settings, smooth=smooth,
+                             lanes=lanes, mesh=mesh)
+        return res.steady_step, res.status
+
+    return jax.jit(run)
+
+
+def _first_not_forward(grid, s):
+    """(a, c, s_a, s_c): per row of (B, K) loads ``grid`` (increasing) and steps ``s``, the interval of
+    the first sign change (s falls with F): the first point that is not forward ends it."""
+    forward = s > 0
+    k = jnp.clip(jnp.argmin(forward, axis=1), 1, grid.shape[1] - 1)[:, None]
+    pick = lambda a, i: jnp.take_along_axis(a, i, axis=1)[:, 0]  # noqa: E731
+    return pick(grid, k - 1), pick(grid, k), pick(s, k - 1), pick(s, k)
+
+
+def stall_load_batch(designs, *, start=None, n_cycles: int = 3, n_transient: int = 1,
+                     settings: EngineSettings = STALL_SETTINGS, points: int = 4, rounds: int = 3,
+                     lanes: int = DEFAULT_LANES, mesh=None, smooth: bool | None = None, log=None) -> StallLoad:
+    """The stall loads of a batch of B designs (every leaf of shape (B,)), values only: ``StallLoad``
+    with (B,) force, slope and status and a (B, 2) bracket.
+
+    The bracket and the rule of ``stall_load`` (first sign change of the steady step, then the
+    secant), every design's ``points`` loads of a round as lanes of one ``simulate_batch`` run (B x
+    ``points`` lanes, ``lanes`` in flight per device, sharded over ``mesh``), ``rounds`` runs in
+    all. Round 0 spans the bracket ([lo, hi], its ends included); the later rounds evaluate the
+    ``points`` interior points of the current bracket, so it shrinks by ``points + 1`` per round.
+    ``start = (loads, steps)`` ((B,) each): a step already known at a load inside the bracket
+    (a sweep's unloaded step, at the same ``n_cycles``, ``n_transient`` and ``settings``); round 0
+    then spans only the side of it where the step changes sign, that load one end. ``log``: a
+    callable given one line per round (None: silent).
+    """
+    if points < 2 or rounds < 1:
+        raise ValueError(f"points = {points}, rounds = {rounds}: need points >= 2 and rounds >= 1")
+    d = jax.tree.map(lambda x: jnp.asarray(x, dtype=float), jax.lax.stop_gradient(designs))
+    n = int(jnp.shape(d.drive.frequency)[0])
+    smooth = _smooth(d) if smooth is None else smooth
+    lo, hi = load_bracket(d)
+    lo, hi = jnp.broadcast_to(lo, (n,)), jnp.broadcast_to(hi, (n,))
+    centre = jnp.broadcast_to(gravity_load(d), (n,))
+    engine = _engine_jitted(n_cycles, n_transient, settings, smooth, max(1, min(lanes, n * points)), mesh)
+    lanes_design = jax.tree.map(lambda x: jnp.repeat(x, points, axis=0), d)
+    failed_codes = jnp.asarray(_metrics.FAILED)
+
+    def steps(grid):
+        """(B, points) steady steps at the loads ``grid``; a failed lane slides with the net load."""
+        s, status = engine(set_params(lanes_design, **{"load.force": grid.reshape(-1)}))
+        s, status = s.reshape(n, points), status.reshape(n, points)
+        failed = jnp.isin(status, failed_codes) | ~jnp.isfinite(s)
+        return jnp.where(failed, jnp.where(grid < centre[:, None], jnp.inf, -jnp.inf), s)
+
+    # round 0: [a0, c0] with (where a start is known) one end at the start load, its step known
+    j = jnp.arange(points, dtype=float)
+    if start is None:
+        use = jnp.zeros((n,), bool)
+        f0 = s0 = jnp.zeros((n,))
+    else:
+        f0, s0 = (jnp.broadcast_to(jnp.asarray(x, dtype=float), (n,)) for x in start)
+        use = jnp.isfinite(f0) & jnp.isfinite(s0) & (f0 > lo) & (f0 < hi)
+    right = use & (s0 > 0)   # root above the start load: [f0, hi], f0 known
+    left = use & ~(s0 > 0)   # root below it: [lo, f0], f0 known
+    a0 = jnp.where(right, f0, lo)
+    c0 = jnp.where(left, f0, hi)
+    u = jnp.where(right[:, None], (j + 1) / points, jnp.where(left[:, None], j / points, j / (points - 1)))
+    grid = a0[:, None] + (c0 - a0)[:, None] * u
+    s = steps(grid)
+    sa = jnp.where(right, s0, s[:, 0])
+    sc = jnp.where(left, s0, s[:, -1])
+    status = jnp.where(~(sa > 0), NOT_BRACKETED_LOW, jnp.where(sc > 0, NOT_BRACKETED_HIGH, STALL_OK))
+    a, c, sa, sc = _first_not_forward(jnp.concatenate([a0[:, None], grid, c0[:, None]], axis=1),
+                                      jnp.concatenate([sa[:, None], s, sc[:, None]], axis=1))
+    if log is not None:
+        log(f"stall load: round 1 of {rounds}, {n} designs x {points} loads")
+    for r in range(1, rounds):
+        grid = a[:, None] + (c - a)[:, None] * ((j + 1) / (points + 1))
+        s = steps(grid)
+        a, c, sa, sc = _first_not_forward(jnp.concatenate([a[:, None], grid, c[:, None]], axis=1),
+                                          jnp.concatenate([sa[:, None], s, sc[:, None]], axis=1))
+        if log is not None:
+            log(f"stall load: round {r + 1} of {rounds}, bracket width median {float(jnp.median(c - a)):.3g} N")
+    finite = jnp.isfinite(sa) & jnp.isfinite(sc) & (sa > sc)
+    f_star = jnp.where(finite, a + sa * (c - a) / jnp.where(finite, sa - sc, 1.0), 0.5 * (a + c))  # secant
+    slope = jnp.where(finite, (sc - sa) / jnp.where(c > a, c - a, 1.0), -jnp.inf)
+    f_star = jnp.where(status == STALL_OK, f_star, jnp.nan)
+    frictionless = jnp.broadcast_to(_friction.stribeck_force(0.0, d) <= 0, (n,))
+    return StallLoad(force=jnp.where(frictionless, centre, f_star), step_slope=jnp.where(frictionless, 0.0, slope),
+                     bracket=jnp.stack([jnp.where(frictionless, centre, a), jnp.where(frictionless, centre, c)], axis=1),
+                     status=jnp.where(frictionless, FRICTIONLESS, status))

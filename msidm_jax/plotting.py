@@ -449,3 +449,29 @@ def history(ax, iterations, values, quantity: str, unit: str, *, labels=None, lo
     if legend and labels is not None and 1 < n <= max_legend + 1:
         ax.legend(fontsize=7, ncols=2 if n > 6 else 1)
     return kind
+
+
+def sobol_bars(ax, factors, s1, s1_conf, st, st_conf, *, title: str | None = None, legend: bool = True):
+    """Horizontal bars of Sobol' first-order (S1) and total-order (ST) indices of one output, one
+    pair per factor (listed top to bottom in the given order), with their confidence intervals as
+    error bars; NaN entries are left out. Returns the two bar containers."""
+    y = np.arange(len(factors))
+    s1, st = np.asarray(s1, dtype=float), np.asarray(st, dtype=float)
+    err = dict(capsize=2.0, error_kw=dict(elinewidth=0.8, ecolor="0.25"))
+    bars_st = ax.barh(y - 0.2, np.nan_to_num(st), height=0.38, xerr=np.nan_to_num(np.asarray(st_conf, dtype=float)),
+                      color="C1", label="total order ST", **err)
+    bars_s1 = ax.barh(y + 0.2, np.nan_to_num(s1), height=0.38, xerr=np.nan_to_num(np.asarray(s1_conf, dtype=float)),
+                      color="C0", label="first order S1", **err)
+    ax.set_yticks(y, list(factors), fontsize=8)
+    ax.invert_yaxis()
+    ax.axvline(0.0, color="k", lw=0.8)
+    top = np.nanmax(np.r_[st + np.nan_to_num(np.asarray(st_conf, dtype=float)), s1, 1e-3])
+    # from just below the smallest index to just past 1 (an error bar of a noisy estimate may run off)
+    ax.set_xlim(max(-0.5, min(0.0, float(np.nanmin(np.r_[s1, st, 0.0]))) - 0.05), min(1.5, max(1.0, float(top)) + 0.02))
+    ax.set_xlabel(label("Sobol' index (share of the output's variance)", "1"))
+    ax.set_ylabel(label("factor", "1"))
+    if title:
+        ax.set_title(title, loc="left", fontsize=9)
+    if legend:
+        ax.legend(loc="lower right")
+    return bars_s1, bars_st
