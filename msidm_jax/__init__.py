@@ -40,7 +40,8 @@ Metrics and gradients
     dotted parameter name.
 Load capacity and validity limits
     ``stall_load`` -> ``StallLoad`` (force, slope, bracket, status: ``STALL_STATUS``), the largest
-    axial load with a forward step; ``load_bracket``, ``gravity_load``. ``LIMITS`` / ``LIMIT_NAMES``,
+    axial load with a forward step; ``stall_load_batch``: the same search for a batch of designs at
+    once (values only, every round one engine run); ``load_bracket``, ``gravity_load``. ``LIMITS`` / ``LIMIT_NAMES``,
     ``Measured`` (what a run measured: ``Simulation.preload_needed``, ``Simulation.compression_peak``),
     ``evaluate_limits`` (value, bound, ratio per limit; differentiable), ``describe_limits`` (rows).
 Coil, winding and masses
@@ -58,7 +59,9 @@ Closed forms and constitutive laws
     ``normal_force``, ``steady_friction``, ``stribeck_force``; ``vector_field``.
 Layers (loaded on first use)
     ``sweep`` (``run_sweep``, ``SweepConfigError``), ``optimize`` (``Envelope``, ``run_problem``,
-    ``optimize.load_config``), ``calibrate``, ``reproduce``, ``plotting``, ``objectives``.
+    ``optimize.load_config``), ``calibrate``, ``reproduce``, ``plotting``, ``objectives``,
+    ``sensitivity`` (Sobol' indices of the step, speed and stall load over a design box,
+    ``sensitivity.box_sensitivity``, or the calibration's posterior, ``sensitivity.posterior_sensitivity``).
 """
 
 from ._closed_form import eq13_printed as eq13_printed
@@ -89,6 +92,7 @@ from ._load import StallLoad as StallLoad
 from ._load import gravity_load as gravity_load
 from ._load import load_bracket as load_bracket
 from ._load import stall_load as stall_load
+from ._load import stall_load_batch as stall_load_batch
 from ._magnetics import blocked_force as blocked_force
 from ._magnetics import free_strain as free_strain
 from ._magnetics import langevin as langevin
@@ -177,6 +181,7 @@ _LAZY = {
     "calibrate": ("msidm_jax.calibrate", None),
     "reproduce": ("msidm_jax.reproduce", None),
     "plotting": ("msidm_jax.plotting", None),
+    "sensitivity": ("msidm_jax.sensitivity", None),
 }
 
 

@@ -54,6 +54,10 @@ OUTPUTS = {
     "speed": ("mean speed", "m/s"),
     "staircase_index": ("staircase index", "1"),
     "stall_load": ("stall load", "N"),
+    # the step and speed span decades over a box: their logs weigh every design alike, where the
+    # raw values' variance is that of the largest steps (a step <= 0 has no log: NaN, its block dropped)
+    "log_step": ("ln of the steady step", "1"),
+    "log_speed": ("ln of the mean speed", "1"),
 }
 ENGINE_OUTPUTS = ("step", "speed", "staircase_index")  # what one engine run gives
 # The zhao2018 design's drive points (current A, frequency Hz): the paper's two fitted 10 Hz steps
@@ -376,7 +380,8 @@ def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: 
     per lane, started from this run's steps at the designs' own loads, so at the same cycles and
     settings: ``_load.STALL_SETTINGS`` by default). Failed lanes (status 1 or 2) give NaN.
 
-    Returns dict(step, speed, staircase_index, stall_load (B,) (NaN where not asked), status,
+    Returns dict(step, speed, staircase_index, log_step, log_speed (NaN where the step is not
+    positive), stall_load (B,) (NaN where not asked), status,
     stall_status (-1 where not asked), lanes (dict main, stall), seconds (dict main, stall),
     solver_steps (total accepted + rejected steps of the main run)).
     """
@@ -403,6 +408,9 @@ def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: 
     t_main = time.perf_counter() - t0
     failed = np.isin(r["status"], np.asarray(FAILED))
     out = {k: np.where(failed, np.nan, r[k]) for k in ENGINE_OUTPUTS}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out.update(log_step=np.where(out["step"] > 0, np.log(np.abs(out["step"])), np.nan),
+                   log_speed=np.where(out["speed"] > 0, np.log(np.abs(out["speed"])), np.nan))
     out.update(status=r["status"], stall_load=np.full(n, np.nan), stall_status=np.full(n, -1),
                solver_steps=int(r["num_steps"].sum()))
     mask = np.zeros(n, bool) if stall_mask is None else np.asarray(stall_mask, bool)

@@ -1,5 +1,5 @@
 """The ``msidm`` command line: ``reproduce``, ``params``, ``simulate``, ``sweep``, ``optimize``, ``calibrate``,
-``validate``.
+``validate``, ``sensitivity``.
 
 One module per command, each with ``add_parser(subparsers)`` and its ``cmd_*`` function. This
 package is the top layer: only the console-script entry point imports it, nothing in
@@ -16,12 +16,12 @@ from ._common import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Parser, UserError, a
 
 
 def make_parser():
-    from . import calibrate, optimize, params, reproduce, simulate, sweep, validate
+    from . import calibrate, optimize, params, reproduce, sensitivity, simulate, sweep, validate
 
     p = Parser(prog="msidm", description="Magnetostrictive impact drive mechanism simulator (SI units).")
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser, metavar="COMMAND",
                            help="what to do (msidm COMMAND --help for its options)")
-    for command in (reproduce, params, simulate, sweep, optimize, calibrate, validate):
+    for command in (reproduce, params, simulate, sweep, optimize, calibrate, validate, sensitivity):
         add_verbosity(command.add_parser(sub))  # the same verbosity options on every command
     return p
 

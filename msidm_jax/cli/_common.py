@@ -56,6 +56,14 @@ positive_int = int_at_least(1, "positive_int")
 non_negative_int = int_at_least(0, "non_negative_int")
 
 
+def power_of_two(text):
+    """An argparse type: an integer power of 2, at least 2 (a Sobol' sequence's balanced sizes)."""
+    value = int_at_least(2)(text)
+    if value & (value - 1):
+        raise argparse.ArgumentTypeError(f"{value} must be a power of 2 (2, 4, 8, ...)")
+    return value
+
+
 def number(text):
     """An argparse type: any float (ranges are checked by ``set_params``, which names the parameter)."""
     try:
