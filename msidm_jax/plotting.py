@@ -454,18 +454,20 @@ def history(ax, iterations, values, quantity: str, unit: str, *, labels=None, lo
 def sobol_bars(ax, factors, s1, s1_conf, st, st_conf, *, title: str | None = None, legend: bool = True):
     """Horizontal bars of Sobol' first-order (S1) and total-order (ST) indices of one output, one
     pair per factor (listed top to bottom in the given order), with their confidence intervals as
-    error bars; NaN entries are left out. Returns the two bar containers."""
+    segments (± the half-widths ``s1_conf``, ``st_conf``); NaN entries are drawn as 0. Returns the
+    two bar containers."""
     y = np.arange(len(factors))
     s1, st = np.asarray(s1, dtype=float), np.asarray(st, dtype=float)
-    err = dict(capsize=2.0, error_kw=dict(elinewidth=0.8, ecolor="0.25"))
-    bars_st = ax.barh(y - 0.2, np.nan_to_num(st), height=0.38, xerr=np.nan_to_num(np.asarray(st_conf, dtype=float)),
-                      color="C1", label="total order ST", **err)
-    bars_s1 = ax.barh(y + 0.2, np.nan_to_num(s1), height=0.38, xerr=np.nan_to_num(np.asarray(s1_conf, dtype=float)),
-                      color="C0", label="first order S1", **err)
+    c1, ct = (np.nan_to_num(np.asarray(c, dtype=float)) for c in (s1_conf, st_conf))
+    bars_st = ax.barh(y - 0.2, np.nan_to_num(st), height=0.38, color="C1", label="total order ST")
+    bars_s1 = ax.barh(y + 0.2, np.nan_to_num(s1), height=0.38, color="C0", label="first order S1")
+    # the confidence intervals as plain segments (a line collection, not an error-bar container)
+    for yy, v, c in ((y - 0.2, np.nan_to_num(st), ct), (y + 0.2, np.nan_to_num(s1), c1)):
+        ax.hlines(yy, v - c, v + c, color="0.2", lw=0.9, label=None)
     ax.set_yticks(y, list(factors), fontsize=8)
     ax.invert_yaxis()
     ax.axvline(0.0, color="k", lw=0.8)
-    top = np.nanmax(np.r_[st + np.nan_to_num(np.asarray(st_conf, dtype=float)), s1, 1e-3])
+    top = np.nanmax(np.r_[st + ct, s1, 1e-3])
     # from just below the smallest index to just past 1 (an error bar of a noisy estimate may run off)
     ax.set_xlim(max(-0.5, min(0.0, float(np.nanmin(np.r_[s1, st, 0.0]))) - 0.05), min(1.5, max(1.0, float(top)) + 0.02))
     ax.set_xlabel(label("Sobol' index (share of the output's variance)", "1"))

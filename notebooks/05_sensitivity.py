@@ -9,12 +9,16 @@
 #    the largest (4 A) step;
 # 2. the spread of the step over manufacturing tolerances: a random sweep (the batch engine,
 #    `[sample]` in a sweep configuration) of the parameters a build scatters, against the spread
-#    the elasticities predict to first order.
+#    the elasticities predict to first order;
+# 3. global sensitivity (`msidm_jax.sensitivity`, SALib): Sobol' first- and total-order indices of
+#    the step, the speed and the stall load over a designer's box (which design variables matter
+#    most) and over the calibration's posterior (which model uncertainties dominate a prediction),
+#    every sample a lane of one engine run (docs/sensitivity.md).
 #
-# **Run time** (2 CPU cores): about 45 s at the small size (`MSIDM_SMALL=1`: 16 random designs, as
-# the tests run it) and at full size (512 designs) alike: compiling the gradient and the engine is
-# most of it. Figures go to `MSIDM_FIG_DIR`
-# (default `notebooks/figures`).
+# **Run time** (2 CPU cores): about 1.5 min at the small size (`MSIDM_SMALL=1`: 16 random designs,
+# 40 and 40 Sobol' samples, as the tests run it) and about 4 min at full size (512 designs, the box
+# at N = 64, the posterior at N = 32); compiling the gradient and the engine is most of the small
+# run. Figures go to `MSIDM_FIG_DIR` (default `notebooks/figures`).
 
 # %% tags=["parameters"]
 # Parameters: the only cell to change. MSIDM_SMALL=1 selects the small size (as the tests run it).
@@ -27,6 +31,10 @@ SAMPLES = 16 if SMALL else 512     # random designs of the tolerance sweep, per 
 CYCLES = 4 if SMALL else 8         # drive cycles per design of the sweep
 TRANSIENT = 1 if SMALL else 2
 CHUNK = 16 if SMALL else 0         # variants per compiled chunk of the sweep (0: automatic)
+BOX_N = 8 if SMALL else 64         # Sobol' base points of the design box: N (k + 2) designs
+POST_N = 4 if SMALL else 32        # ... of the posterior study: N (8 + 2) samples per drive point
+BOX_FILE = (Path(__file__).resolve().parent.parent if "__file__" in globals() else Path.cwd().parent) / "sweeps" / \
+    "sensitivity_box.toml"           # the design box of section 3 (docs/sensitivity.md)
 FIG_DIR = Path(os.environ.get("MSIDM_FIG_DIR") or (Path(__file__).resolve().parent / "figures"
                                                     if "__file__" in globals() else "figures"))
 
@@ -135,4 +143,56 @@ for ax, i in zip(axes, CURRENTS):
     print(f"{i:g} A: mean {mean * 1e6:.3f} µm, σ {std / mean:.2%} sampled, {sigma_lin:.2%} first order")
 fig.suptitle("Step size over manufacturing tolerances (uniform draws; preset zhao2018)")
 plotting.savefig(fig, FIG_DIR / "05_tolerance_spread.png", close=False)
+
+# %% [markdown]
+# ## 3. Global sensitivity: Sobol' indices over a design box and over the posterior
+#
+# The elasticities above are local (at one design). Sobol' indices are global: over a range of
+# every input at once, the first-order index S1 is the share of an output's variance that an input
+# explains alone, the total-order index ST the share it takes part in, interactions included
+# (ST − S1). The box is `sweeps/sensitivity_box.toml` (slider and counter mass, prestress, turns,
+# rod length and diameter, the friction coefficient, current and frequency; the small size keeps
+# three of them); all N (k + 2) designs run as lanes of one engine run, and the stall load is a
+# bracketed search batched over all of them (`mj.stall_load_batch`). The bars carry SALib's 95 %
+# bootstrap intervals: at the small size they are wide, the numbers a smoke test; docs/sensitivity.md
+# has the full-size tables (N = 256).
+
+# %%
+import dataclasses
+
+from msidm_jax import sensitivity
+from msidm_jax.calibrate import posterior
+
+box = sensitivity.load_box(BOX_FILE)
+if SMALL:  # three factors, a coarser stall search
+    keep = ("drive.current_max", "mechanics.counter_mass", "mechanics.prestress_stiffness")
+    box = dataclasses.replace(box, factors=tuple(f for f in box.factors if f.name in keep), stall_points=3,
+                              stall_rounds=2, outputs=("step", "speed", "stall_load"))
+t0 = time.perf_counter()
+box_res = sensitivity.box_sensitivity(box, samples=BOX_N, n_resamples=100)
+print(f"box: {box_res.lanes['main']} lanes in one engine run + {box_res.lanes['stall']} stall-search lanes, "
+      f"{time.perf_counter() - t0:.0f} s")
+for o in box_res.outputs:
+    print(f"  {o}: by total-order index {', '.join(box_res.ranking(o)[:3])}")
+plotting.savefig(sensitivity.plot(box_res, headless=False), FIG_DIR / "05_sobol_box.png", close=False)
+
+# %% [markdown]
+# Over the posterior the fitted values are correlated, and Sobol' indices need independent inputs:
+# the indices are taken over the posterior's whitened coordinates z1…z8 (the eigen-directions of
+# its covariance in log values, each a standard normal; the Laplace normal, not truncated to the
+# ranges). Each bar's label names the parameters that load on that direction (share of its squared
+# length, sign). The small size runs only the 4 A, 10 Hz step and speed.
+
+# %%
+post = posterior.preset_posterior("zhao2018")
+t0 = time.perf_counter()
+post_res = sensitivity.posterior_sensitivity(
+    design, post, POST_N, n_resamples=100,
+    **(dict(drive_points=((4.0, 10.0),), stall_points=(), outputs=("step", "speed")) if SMALL else {}))
+print(f"posterior: {post_res.lanes['main']} lanes in one engine run + {post_res.lanes['stall']} stall-search lanes, "
+      f"{time.perf_counter() - t0:.0f} s")
+for d in post_res.info["directions"][:3]:
+    print(f"  {d['label']}: {d['variance_share']:.0%} of the log-variance; "
+          + ", ".join(f"{t['name']} {t['share']:.0%}" for t in d["top"]))
+plotting.savefig(sensitivity.plot(post_res, headless=False), FIG_DIR / "05_sobol_posterior.png", close=False)
 print(f"notebook run time {time.perf_counter() - T_START:.0f} s")
