@@ -25,7 +25,8 @@ from ._drive import REST_CHECK, command, rest_phase, stop_phases
 from ._dynamics import State, coefficients, field_rate_at, rest_state, rhs, rod_tension_demand
 from ._friction import uses_smooth_velocity
 
-__all__ = ["EngineSettings", "BatchResult", "simulate_batch", "lane_mesh", "broadcast_design", "engine_inputs"]
+__all__ = ["EngineSettings", "BatchResult", "simulate_batch", "lane_mesh", "run_on_devices", "broadcast_design",
+           "engine_inputs"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -474,6 +475,36 @@ def engine_inputs(design, n_cycles: int, *, settings: EngineSettings = DEFAULT_S
                y0=flat(v.y0, (n, len(State._fields))), k0=flat(v.k0, (n, len(State._fields))),
                total=flat(v.total, (n,)), max_steps=flat(v.max_steps, (n,)), atol=flat(_atol(settings)[:, 0], (7,)))
     return out
+
+
+def run_on_devices(fn, design, devices=None):
+    """``fn(design)`` (a jitted function of a batch of designs, leaves (N,), returning arrays with the
+    lane axis first) with the lanes dealt round-robin to ``devices`` (None or one device: a plain
+    call): each device runs its share (padded to equal sizes by repeating its last lane, so one
+    program shape) as an independent computation, all dispatched before any is read; the results
+    come back as NumPy arrays in the lanes' order.
+
+    No collectives, unlike ``simulate_batch(mesh=...)``, whose shard_map ends in a gather at which
+    each device waits for the others: XLA's CPU client aborts the process when one waits there
+    over 40 s, which a minutes-long run with unevenly costly lanes (a sensitivity study's thousands
+    of lanes in one run, on a loaded machine) can exceed.
+    """
+    devices = list(devices or [])
+    if len(devices) <= 1:
+        return jax.tree.map(np.asarray, fn(design))
+    n = int(jnp.shape(jax.tree.leaves(design)[0])[0])
+    k = len(devices)
+    size = -(-n // k)
+    shares = [np.arange(j, n, k) for j in range(k)]
+    pending = []
+    for dev, idx in zip(devices, shares):
+        if idx.size == 0:
+            continue
+        padded = np.concatenate([idx, np.full(size - idx.size, idx[-1])])
+        pending.append((idx.size, fn(jax.tree.map(lambda a: jax.device_put(jnp.asarray(a)[padded], dev), design))))
+    order = np.argsort(np.concatenate([idx for idx in shares if idx.size]), kind="stable")
+    return jax.tree.map(lambda *parts: np.concatenate([np.asarray(p)[:m] for (m, _), p in zip(pending, parts)])[order],
+                        *[out for _, out in pending])
 
 
 def lane_mesh(devices=None):

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _friction, _metrics
-from ._engine import DEFAULT_LANES, EngineSettings, broadcast_design, simulate_batch
+from ._engine import DEFAULT_LANES, EngineSettings, broadcast_design, run_on_devices, simulate_batch
 from ._params import set_params
 from ._simulate import simulate
 
@@ -202,11 +202,11 @@ def _search_jitted(n_cycles, n_transient, settings, points, rounds, smooth):
 
 
 @functools.cache
-def _engine_jitted(n_cycles, n_transient, settings, smooth, lanes, mesh):
+def _engine_jitted(n_cycles, n_transient, settings, smooth, lanes):
     """``simulate_batch``'s steady steps and status, compiled once per option set (and batch size)."""
     def run(design):
         res = simulate_batch(design, n_cycles, n_transient=n_transient, settings=settings, smooth=smooth,
-                             lanes=lanes, mesh=mesh)
+                             lanes=lanes)
         return res.steady_step, res.status
 
     return jax.jit(run)
@@ -223,14 +223,14 @@ def _first_not_forward(grid, s):
 
 def stall_load_batch(designs, *, start=None, n_cycles: int = 3, n_transient: int = 1,
                      settings: EngineSettings = STALL_SETTINGS, points: int = 4, rounds: int = 3,
-                     lanes: int = DEFAULT_LANES, mesh=None, smooth: bool | None = None, log=None) -> StallLoad:
+                     lanes: int = DEFAULT_LANES, devices=None, smooth: bool | None = None, log=None) -> StallLoad:
     """The stall loads of a batch of B designs (every leaf of shape (B,)), values only: ``StallLoad``
     with (B,) force, slope and status and a (B, 2) bracket.
 
     The bracket and the rule of ``stall_load`` (first sign change of the steady step, then the
     secant), every design's ``points`` loads of a round as lanes of one ``simulate_batch`` run (B x
-    ``points`` lanes, ``lanes`` in flight per device, sharded over ``mesh``), ``rounds`` runs in
-    all. Round 0 spans the bracket ([lo, hi], its ends included); the later rounds evaluate the
+    ``points`` lanes, ``lanes`` in flight per device, dealt to ``devices`` by ``run_on_devices``),
+    ``rounds`` runs in all. Round 0 spans the bracket ([lo, hi], its ends included); the later rounds evaluate the
     ``points`` interior points of the current bracket, so it shrinks by ``points + 1`` per round.
     ``start = (loads, steps)`` ((B,) each): a step already known at a load inside the bracket
     (a sweep's unloaded step, at the same ``n_cycles``, ``n_transient`` and ``settings``); round 0
@@ -245,7 +245,9 @@ def stall_load_batch(designs, *, start=None, n_cycles: int = 3, n_transient: int
     lo, hi = load_bracket(d)
     lo, hi = jnp.broadcast_to(lo, (n,)), jnp.broadcast_to(hi, (n,))
     centre = jnp.broadcast_to(gravity_load(d), (n,))
-    engine = _engine_jitted(n_cycles, n_transient, settings, smooth, max(1, min(lanes, n * points)), mesh)
+    n_dev = max(1, len(devices or ()))
+    program = _engine_jitted(n_cycles, n_transient, settings, smooth, max(1, min(lanes, -(-n * points // n_dev))))
+    engine = functools.partial(run_on_devices, program, devices=devices)
     lanes_design = jax.tree.map(lambda x: jnp.repeat(x, points, axis=0), d)
     failed_codes = jnp.asarray(_metrics.FAILED)
 

@@ -350,9 +350,9 @@ def load_box(path) -> Box:
 
 # ------------------------------------------------------------------------------ the engine
 
-def _engine_program(n_cycles, n_transient, settings, smooth, lanes, mesh):
+def _engine_program(n_cycles, n_transient, settings, smooth, lanes):
     """``simulate_batch``, jitted once per option set (the same program serves batches of one size)."""
-    key = (n_cycles, n_transient, settings, smooth, lanes, mesh)
+    key = (n_cycles, n_transient, settings, smooth, lanes)
     if key not in _PROGRAMS:
         import jax
 
@@ -360,7 +360,7 @@ def _engine_program(n_cycles, n_transient, settings, smooth, lanes, mesh):
 
         def run(design):
             r = simulate_batch(design, n_cycles, n_transient=n_transient, settings=settings, smooth=smooth,
-                               lanes=lanes, mesh=mesh)
+                               lanes=lanes)
             return dict(step=r.steady_step, speed=r.mean_velocity, staircase_index=r.staircase_index,
                         status=r.status, num_steps=r.num_steps)
 
@@ -372,13 +372,14 @@ _PROGRAMS: dict = {}
 
 
 def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: int = 1, settings=None,
-                   stall_points: int = 4, stall_rounds: int = 3, lanes: int | None = None, mesh=None,
+                   stall_points: int = 4, stall_rounds: int = 3, lanes: int | None = None, devices=None,
                    log=None) -> dict:
     """Every output of a batch of B designs (leaves (B,)): the step, speed, staircase index and status
     from one ``simulate_batch`` run of B lanes, and the stall load of the lanes in ``stall_mask``
     ((B,) bool; None: none) by ``stall_load_batch`` (``stall_rounds`` runs of ``stall_points`` loads
     per lane, started from this run's steps at the designs' own loads, so at the same cycles and
     settings: ``_load.STALL_SETTINGS`` by default). Failed lanes (status 1 or 2) give NaN.
+    ``devices``: the lanes dealt to these devices (``run_on_devices``; None: the default device).
 
     Returns dict(step, speed, staircase_index, log_step, log_speed (NaN where the step is not
     positive), stall_load (B,) (NaN where not asked), status,
@@ -388,7 +389,7 @@ def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: 
     import jax
     import jax.numpy as jnp
 
-    from ._engine import DEFAULT_LANES
+    from ._engine import DEFAULT_LANES, run_on_devices
     from ._load import STALL_SETTINGS, stall_load_batch
     from ._metrics import FAILED
     from ._params import get_param
@@ -403,8 +404,9 @@ def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: 
     say = log or (lambda msg: None)
     say(f"engine: {n} lanes x {n_cycles} cycles")
     t0 = time.perf_counter()
-    r = _engine_program(n_cycles, n_transient, settings, smooth, max(1, min(lanes, n)), mesh)(d)
-    r = {k: np.asarray(v) for k, v in r.items()}
+    n_dev = max(1, len(devices or ()))
+    r = run_on_devices(_engine_program(n_cycles, n_transient, settings, smooth, max(1, min(lanes, -(-n // n_dev)))),
+                       d, devices)
     t_main = time.perf_counter() - t0
     failed = np.isin(r["status"], np.asarray(FAILED))
     out = {k: np.where(failed, np.nan, r[k]) for k in ENGINE_OUTPUTS}
@@ -422,7 +424,7 @@ def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: 
         t0 = time.perf_counter()
         res = stall_load_batch(sub, start=(get_param(sub, "load.force"), jnp.asarray(r["step"][idx])),
                                n_cycles=n_cycles, n_transient=n_transient, settings=settings, points=stall_points,
-                               rounds=stall_rounds, lanes=lanes, mesh=mesh, smooth=smooth, log=log)
+                               rounds=stall_rounds, lanes=lanes, devices=devices, smooth=smooth, log=log)
         out["stall_load"][idx] = np.asarray(res.force)
         out["stall_status"][idx] = np.asarray(res.status)
         t_stall = time.perf_counter() - t0
@@ -495,7 +497,7 @@ def _assemble(kind, name, factors, cases, outputs, values, inputs, n, info, lane
 
 
 def box_sensitivity(box: Box, *, samples: int | None = None, seed: int | None = None, lanes: int | None = None,
-                    mesh=None, n_resamples: int = 200, conf_level: float = 0.95, log=None) -> Sensitivity:
+                    devices=None, n_resamples: int = 200, conf_level: float = 0.95, log=None) -> Sensitivity:
     """Sobol' indices of the box's outputs over its factors (independent, uniform in the value or its
     log): N (k + 2) designs as lanes of one engine run, the stall load by the batched search.
     ``samples``/``seed`` override the box's."""
@@ -515,7 +517,8 @@ def box_sensitivity(box: Box, *, samples: int | None = None, seed: int | None = 
                          **{f.name: jnp.asarray(x[:, j]) for j, f in enumerate(factors)})
     want_stall = "stall_load" in box.outputs
     res = engine_outputs(designs, np.full(x.shape[0], want_stall), n_cycles=box.cycles, n_transient=box.transient,
-                         stall_points=box.stall_points, stall_rounds=box.stall_rounds, lanes=lanes, mesh=mesh, log=log)
+                         stall_points=box.stall_points, stall_rounds=box.stall_rounds, lanes=lanes, devices=devices,
+                         log=log)
     case = "box"
     values = {(o, case): res[o] for o in box.outputs}
     info = dict(factors=[dict(f.as_dict(), unit=parameter_unit(f.name)) for f in factors], preset=box.preset,
@@ -541,7 +544,7 @@ def _case_label(current, frequency):
 def posterior_sensitivity(design, post, n: int, *, drive_points=DRIVE_POINTS, stall_points=STALL_POINTS,
                           outputs=("step", "speed", "staircase_index", "stall_load"), seed: int = 0,
                           n_cycles: int = 3, n_transient: int = 1, search_points: int = 4, search_rounds: int = 3,
-                          lanes: int | None = None, mesh=None, n_resamples: int = 200, conf_level: float = 0.95,
+                          lanes: int | None = None, devices=None, n_resamples: int = 200, conf_level: float = 0.95,
                           name: str = "posterior", log=None) -> Sensitivity:
     """Sobol' indices of the outputs over the posterior's whitened coordinates (``whitened``: k =
     the number of fitted values, independent standard normals), at each drive point (current A,
@@ -584,7 +587,7 @@ def posterior_sensitivity(design, post, n: int, *, drive_points=DRIVE_POINTS, st
     want_stall = "stall_load" in outputs
     mask = np.repeat([want_stall and p in stall_points for p in drive_points], m)
     res = engine_outputs(tiled, mask, n_cycles=n_cycles, n_transient=n_transient, stall_points=search_points,
-                         stall_rounds=search_rounds, lanes=lanes, mesh=mesh, log=log)
+                         stall_rounds=search_rounds, lanes=lanes, devices=devices, log=log)
     cases = [_case_label(*p) for p in drive_points]
     values = {}
     for c, p in enumerate(drive_points):

@@ -137,6 +137,28 @@ def test_the_stall_load_gradient_is_the_implicit_function_theorem(stall):
     assert float(slope) == pytest.approx(fd, rel=0.02)
 
 
+def test_the_batched_stall_search_finds_the_single_searchs_roots(stall):
+    """stall_load_batch over two designs at once (the paper preset at 40 Hz, at 4 A and at 3 A), from
+    the full bracket and from a known unloaded step: the roots of stall_load within 1 % of it."""
+    from msidm_jax._load import STALL_SETTINGS
+
+    low = with_params(STALL_DESIGN, **{"drive.current_max": 3.0})
+    ref = np.array([float(stall.force), float(mj.stall_load(low, gradient=False, **STALL_OPTIONS).force)])
+    designs = mj.stack_designs([STALL_DESIGN, low])
+    full = mj.stall_load_batch(designs, points=4, rounds=3)
+    unloaded = mj.simulate_batch(designs, 3, settings=STALL_SETTINGS).steady_step
+    started = mj.stall_load_batch(designs, start=(jnp.zeros(2), unloaded), points=4, rounds=3)
+    for res in (full, started):
+        assert np.all(np.asarray(res.status) == 0)
+        np.testing.assert_allclose(np.asarray(res.force), ref, rtol=0.01)
+        lo, hi = np.asarray(res.bracket).T
+        assert np.all((lo <= np.asarray(res.force)) & (np.asarray(res.force) <= hi))
+    width = np.asarray(started.bracket[:, 1] - started.bracket[:, 0])
+    lo, hi = (np.asarray(x) for x in mj.load_bracket(STALL_DESIGN))
+    np.testing.assert_allclose(width, (hi - 0.0) / 4 / 5 / 5, rtol=1e-9)  # [0, hi], then 5x per round
+    assert float(ref[1]) < float(ref[0])  # less current, less load capacity
+
+
 def test_a_vertical_pipe_without_wall_preload_needs_a_tether_for_its_weight():
     """F_N = 0: no friction, no stick-slip; the stall load is minus the weight, exactly, with its gradient."""
     vertical = with_params(STALL_DESIGN, **{"load.inclination_deg": 90.0})

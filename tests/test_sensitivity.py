@@ -153,16 +153,19 @@ def test_a_small_engine_run_finds_the_current_dominating_the_step(tiny):
         assert np.sum(idx["S1"]) <= 1.15, o
         assert res.n_dropped[res.outputs.index(o), 0] == 0
     # physics: over 0.4-4 A against a 7 % counter-mass spread, the current sets the step and the stall load
+    # (8 base points: the estimates scatter by +-0.5 about ST = 1, but the order is not in doubt)
     for o in ("step", "stall_load"):
+        st = res.index(o)["ST"]
         assert res.ranking(o)[0] == "drive.current_max", o
-        assert res.index(o)["ST"][0] > 0.8, o
+        assert st[0] > 0.5 and st[0] > 20 * st[1], (o, st)
+    np.testing.assert_allclose(res.index("speed")["ST"], res.index("step")["ST"], rtol=1e-12)  # speed = step x 40 Hz
     step = res.values[("step", "box")]
     stall = res.values[("stall_load", "box")]
     assert np.all(step > 0) and np.all(stall > 0)
-    # more current, a larger step and a larger stall load (the same ordering, rank correlation)
+    # more current, a larger step and a larger stall load (the step saturates above ~2 A)
     current = res.inputs[:, 0]
-    for y in (step, stall):
-        assert np.corrcoef(np.argsort(np.argsort(current)), np.argsort(np.argsort(y)))[0, 1] > 0.9
+    low, high = current < 1.2, current > 2.4
+    assert np.mean(step[low]) < 0.7 * np.mean(step[high]) and np.mean(stall[low]) < 0.9 * np.mean(stall[high])
 
 
 def test_reports_table_json_samples_and_figure(tiny, tmp_path):
@@ -174,7 +177,7 @@ def test_reports_table_json_samples_and_figure(tiny, tmp_path):
     doc = json.loads(paths["json"].read_text())
     assert doc["format"] == "msidm-sensitivity/1" and doc["n_base"] == 8 and doc["samples_per_case"] == 32
     assert set(doc["indices"]) == {"step", "speed", "stall_load"}
-    assert doc["indices"]["step"]["box"]["ST"]["drive.current_max"] > 0.8
+    assert doc["indices"]["step"]["box"]["ST"] == pytest.approx(dict(zip(tiny.factors, tiny.index("step")["ST"])))
     ds = xr.open_dataset(paths["samples"])
     assert ds.inputs.shape == (32, 2) and ds["step @ box"].attrs["units"] == "m"
     ds.close()

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 
 from ._common import EXIT_CARE, EXIT_OK, UserError, finish, non_negative_int, positive_int, power_of_two
@@ -60,8 +59,9 @@ def add_parser(sub):
                                                                        "bootstrap (default: the box's, or 0)")
     s.add_argument("--resamples", type=positive_int, default=200, metavar="N",
                    help="bootstrap resamples of the confidence intervals (default 200)")
-    s.add_argument("--devices", type=positive_int, metavar="N",
-                   help="JAX CPU devices to shard the lanes over (default: the number of CPU cores)")
+    s.add_argument("--devices", type=positive_int, default=1, metavar="N",
+                   help="JAX CPU devices to deal the lanes to, each running its share as its own computation "
+                        "(default 1: on a shared or loaded machine a second device only adds a compile)")
     s.add_argument("--out", default="sensitivity", metavar="DIR", help="output folder (default ./sensitivity)")
     s.set_defaults(func=cmd_sensitivity)
     return s
@@ -118,20 +118,18 @@ def cmd_sensitivity(args):
     import jax
 
     try:
-        jax.config.update("jax_num_cpu_devices", args.devices or os.cpu_count() or 1)  # before the backend starts
+        jax.config.update("jax_num_cpu_devices", args.devices)  # before the backend starts
     except RuntimeError:
         pass
     enable_x64()
-    from .._engine import lane_mesh
-
-    mesh = lane_mesh() if len(jax.local_devices()) > 1 else None
+    devices = jax.local_devices()[:args.devices]
     log = (lambda msg: print(f"msidm sensitivity: {msg}", file=sys.stderr, flush=True)) if args.progress else None
     if box is not None:
         if args.no_stall:
             import dataclasses
 
             box = dataclasses.replace(box, outputs=tuple(o for o in box.outputs if o != "stall_load"))
-        res = sens.box_sensitivity(box, samples=args.samples, seed=args.seed, mesh=mesh, n_resamples=args.resamples,
+        res = sens.box_sensitivity(box, samples=args.samples, seed=args.seed, devices=devices, n_resamples=args.resamples,
                                    log=log)
     else:
         from .._params import preset
@@ -151,7 +149,7 @@ def cmd_sensitivity(args):
         for i, f in drive:  # a current outside its range is refused here (exit 2), before anything runs
             set_params(design, **{"drive.current_max": i, "drive.frequency": f})
         res = sens.posterior_sensitivity(design, post, args.samples or 128, drive_points=drive, stall_points=stall,
-                                         outputs=outputs, seed=args.seed or 0, mesh=mesh,
+                                         outputs=outputs, seed=args.seed or 0, devices=devices,
                                          n_resamples=args.resamples, name=f"posterior {args.posterior}", log=log)
     paths = sens.save(res, args.out)
     if not args.quiet:
