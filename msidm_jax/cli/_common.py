@@ -9,7 +9,7 @@ Exit codes (README, "Command line"), the same for every command:
 - 5 ``EXIT_CARE``: finished, but the result needs care (one line on stderr says why): a
   ``simulate`` status other than ok or a broken validity limit, failed sweep lanes, optimizer constraints not met on the
   verified design, the paper's numbers missed by ``reproduce``, a calibration whose best start did
-  not converge.
+  not converge, a sensitivity study with base points left out of an output's indices.
 - 130 ``EXIT_INTERRUPTED``: interrupted (Ctrl-C).
 
 5 is the first code above the result statuses a run can report (``_metrics.STATUS_MESSAGES`` 0-4 and
