@@ -58,6 +58,9 @@ OUTPUTS = {
     # raw values' variance is that of the largest steps (a step <= 0 has no log: NaN, its block dropped)
     "log_step": ("ln of the steady step", "1"),
     "log_speed": ("ln of the mean speed", "1"),
+    # the staircase index is departure / |step|: heavy-tailed where the step nearly vanishes (at
+    # 120 Hz its sd over the posterior is 10x its mean), so its Sobol' indices are taken in logs
+    "log_staircase_index": ("ln of the staircase index", "1"),
 }
 ENGINE_OUTPUTS = ("step", "speed", "staircase_index")  # what one engine run gives
 # The zhao2018 design's drive points (current A, frequency Hz): the paper's two fitted 10 Hz steps
@@ -381,8 +384,8 @@ def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: 
     settings: ``_load.STALL_SETTINGS`` by default). Failed lanes (status 1 or 2) give NaN.
     ``devices``: the lanes dealt to these devices (``run_on_devices``; None: the default device).
 
-    Returns dict(step, speed, staircase_index, log_step, log_speed (NaN where the step is not
-    positive), stall_load (B,) (NaN where not asked), status,
+    Returns dict(step, speed, staircase_index, log_step, log_speed, log_staircase_index (NaN where
+    the value is not positive), stall_load (B,) (NaN where not asked), status,
     stall_status (-1 where not asked), lanes (dict main, stall), seconds (dict main, stall),
     solver_steps (total accepted + rejected steps of the main run)).
     """
@@ -390,6 +393,7 @@ def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: 
     import jax.numpy as jnp
 
     from ._engine import DEFAULT_LANES, run_on_devices
+    from ._friction import uses_smooth_velocity
     from ._load import STALL_SETTINGS, stall_load_batch
     from ._metrics import FAILED
     from ._params import get_param
@@ -398,8 +402,6 @@ def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: 
     lanes = DEFAULT_LANES if lanes is None else lanes
     d = jax.tree.map(lambda x: jnp.asarray(x, dtype=float), designs)
     n = int(jnp.shape(d.drive.frequency)[0])
-    from ._friction import uses_smooth_velocity
-
     smooth = bool(uses_smooth_velocity(d))
     say = log or (lambda msg: None)
     say(f"engine: {n} lanes x {n_cycles} cycles")
@@ -412,7 +414,9 @@ def engine_outputs(designs, stall_mask=None, *, n_cycles: int = 3, n_transient: 
     out = {k: np.where(failed, np.nan, r[k]) for k in ENGINE_OUTPUTS}
     with np.errstate(invalid="ignore", divide="ignore"):
         out.update(log_step=np.where(out["step"] > 0, np.log(np.abs(out["step"])), np.nan),
-                   log_speed=np.where(out["speed"] > 0, np.log(np.abs(out["speed"])), np.nan))
+                   log_speed=np.where(out["speed"] > 0, np.log(np.abs(out["speed"])), np.nan),
+                   log_staircase_index=np.where(out["staircase_index"] > 0, np.log(np.abs(out["staircase_index"])),
+                                                np.nan))
     out.update(status=r["status"], stall_load=np.full(n, np.nan), stall_status=np.full(n, -1),
                solver_steps=int(r["num_steps"].sum()))
     mask = np.zeros(n, bool) if stall_mask is None else np.asarray(stall_mask, bool)
@@ -542,13 +546,15 @@ def _case_label(current, frequency):
 
 
 def posterior_sensitivity(design, post, n: int, *, drive_points=DRIVE_POINTS, stall_points=STALL_POINTS,
-                          outputs=("step", "speed", "staircase_index", "stall_load"), seed: int = 0,
+                          outputs=("step", "log_staircase_index", "stall_load"), seed: int = 0,
                           n_cycles: int = 3, n_transient: int = 1, search_points: int = 4, search_rounds: int = 3,
                           lanes: int | None = None, devices=None, n_resamples: int = 200, conf_level: float = 0.95,
-                          name: str = "posterior", log=None) -> Sensitivity:
+                          name: str | None = None, log=None) -> Sensitivity:
     """Sobol' indices of the outputs over the posterior's whitened coordinates (``whitened``: k =
     the number of fitted values, independent standard normals), at each drive point (current A,
-    frequency Hz); the stall load at ``stall_points`` only. All N (k + 2) samples at all drive
+    frequency Hz); the stall load at ``stall_points`` only. At a fixed drive point the speed is the
+    step times the frequency, so its indices are the step's (``outputs`` may name it all the same).
+    All N (k + 2) samples at all drive
     points run as lanes of one engine run (drive point major). ``design``: the design whose fitted
     values the posterior replaces (its drive is set per drive point).
 
@@ -607,7 +613,7 @@ def posterior_sensitivity(design, post, n: int, *, drive_points=DRIVE_POINTS, st
                 status_counts=_counts(res["status"]), stall_status_counts=_counts(res["stall_status"]),
                 solver_steps=res["solver_steps"],
                 outside_ranges=float(np.mean(np.any((draws < post.lo) | (draws > post.hi), axis=1))))
-    out = _assemble("posterior", name, [d["label"] for d in directions], cases, tuple(outputs), values, z, n, info,
+    out = _assemble("posterior", name or post.source or "posterior", [d["label"] for d in directions], cases, tuple(outputs), values, z, n, info,
                     res["lanes"], res["seconds"], settings, n_resamples, conf_level, seed)
     ab = np.zeros((n, k + 2), bool)
     ab[:, 0] = ab[:, -1] = True
@@ -769,32 +775,31 @@ def save(res: Sensitivity, out_dir) -> dict:
     return paths
 
 
-def plot(res: Sensitivity, *, headless: bool = True):
-    """Bar charts of S1 and ST with their confidence intervals: a row per case, a panel per output
-    (factors sorted by that output's ST). Returns the figure."""
+def plot(res: Sensitivity, *, headless: bool = True, ncols: int = 3):
+    """Bar charts of S1 and ST with their confidence intervals: a panel per output and case (case by
+    case, ``ncols`` panels a row; factors sorted by that output's ST). Returns the figure."""
     from . import plotting
 
     pairs = [(c, i) for c in range(len(res.cases)) for i in range(len(res.outputs)) if np.isfinite(res.ST[i, c]).any()]
-    ncols = max(1, max((sum(1 for c2, _ in pairs if c2 == c) for c in range(len(res.cases))), default=1))
-    rows = [c for c in range(len(res.cases)) if any(c2 == c for c2, _ in pairs)] or [0]
-    fig, axes = plotting.figure(len(rows), ncols, panel=(4.6, 0.42 * len(res.factors) + 1.6), headless=headless,
+    pairs = pairs or [(0, 0)]
+    ncols = max(1, min(ncols, len(pairs)))
+    nrows = -(-len(pairs) // ncols)
+    width = 6.2 if res.kind == "posterior" else 4.6  # the directions' labels name their parameters
+    fig, axes = plotting.figure(nrows, ncols, panel=(width, 0.42 * len(res.factors) + 1.6), headless=headless,
                                 squeeze=False)
     if res.kind == "posterior":
         labels = {d["label"]: f"{d['label']}: {_direction_text(d)}" for d in res.info["directions"]}
     else:
         labels = {f: _short(f) for f in res.factors}
-    for r, c in enumerate(rows):
-        col = 0
-        for c2, i in pairs:
-            if c2 != c:
-                continue
-            ax = axes[r, col]
-            order = np.argsort(-np.nan_to_num(res.ST[i, c], nan=-1.0), kind="stable")
-            plotting.sobol_bars(ax, [labels[res.factors[j]] for j in order], res.S1[i, c, order],
-                                res.S1_conf[i, c, order], res.ST[i, c, order], res.ST_conf[i, c, order],
-                                title=f"{OUTPUTS[res.outputs[i]][0]}, {res.cases[c]}", legend=(r == 0 and col == 0))
-            col += 1
-        for empty in range(col, ncols):
-            axes[r, empty].set_visible(False)
-    fig.suptitle(f"Sobol' indices ({res.kind}: {res.name}; N = {res.n_base})")
+    for k, (c, i) in enumerate(pairs):
+        ax = axes[k // ncols, k % ncols]
+        order = np.argsort(-np.nan_to_num(res.ST[i, c], nan=-1.0), kind="stable")
+        plotting.sobol_bars(ax, [labels[res.factors[j]] for j in order], res.S1[i, c, order], res.S1_conf[i, c, order],
+                            res.ST[i, c, order], res.ST_conf[i, c, order],
+                            title=OUTPUTS[res.outputs[i]][0] + ("" if res.kind == "box" else f", {res.cases[c]}"),
+                            legend=k == 0)
+    for k in range(len(pairs), nrows * ncols):
+        fig.delaxes(axes[k // ncols, k % ncols])
+    fig.suptitle(f"Sobol' indices over the {'design box' if res.kind == 'box' else 'posterior'} {res.name} "
+                 f"(N = {res.n_base})")
     return fig

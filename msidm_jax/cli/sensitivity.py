@@ -143,7 +143,8 @@ def cmd_sensitivity(args):
         missing = [p for p in stall if p not in drive]
         if missing:
             raise UserError(f"--stall-drive {missing[0][0]:g}:{missing[0][1]:g} is not one of the --drive points")
-        outputs = ("step", "speed", "staircase_index") + (() if args.no_stall or not stall else ("stall_load",))
+        # the speed at a drive point is step x frequency: its indices are the step's
+        outputs = ("step", "log_staircase_index") + (() if args.no_stall or not stall else ("stall_load",))
         from .._params import set_params
 
         for i, f in drive:  # a current outside its range is refused here (exit 2), before anything runs
