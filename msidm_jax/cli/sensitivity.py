@@ -151,7 +151,7 @@ def cmd_sensitivity(args):
             set_params(design, **{"drive.current_max": i, "drive.frequency": f})
         res = sens.posterior_sensitivity(design, post, args.samples or 128, drive_points=drive, stall_points=stall,
                                          outputs=outputs, seed=args.seed or 0, devices=devices,
-                                         n_resamples=args.resamples, name=f"posterior {args.posterior}", log=log)
+                                         n_resamples=args.resamples, name=args.posterior, log=log)
     paths = sens.save(res, args.out)
     if not args.quiet:
         for line in summary_lines(res):
