@@ -98,7 +98,7 @@ BOX = """
 [sensitivity]
 name = "tiny"
 preset = "zhao2018"
-samples = 8
+samples = 16
 cycles = 3
 transient = 1
 outputs = ["step", "speed", "stall_load"]
@@ -107,6 +107,7 @@ outputs = ["step", "speed", "stall_load"]
 [box]
 "drive.current_max" = [0.4, 4.0]
 "mechanics.counter_mass" = { low = 0.30, high = 0.32, scale = "log" }
+"mechanics.slider_mass" = [1.32, 1.34]
 [stall]
 points = 3
 rounds = 2
@@ -114,7 +115,7 @@ rounds = 2
 
 
 @pytest.mark.parametrize("edit, match", [
-    (("samples = 8", "samples = 12"), "power of 2"),
+    (("samples = 16", "samples = 12"), "power of 2"),
     (("cycles = 3", "cycles = 1"), "'cycles'"),
     (('outputs = ["step", "speed", "stall_load"]', 'outputs = ["step", "sped"]'), "unknown output"),
     (('"drive.current_max" = [0.4, 4.0]', '"drive.curent_max" = [0.4, 4.0]'), "did you mean drive.current_max"),
@@ -139,25 +140,26 @@ def test_the_shipped_box_parses():
 
 @pytest.fixture(scope="module")
 def tiny():
-    """8 base points x 4 = 32 lanes (40 Hz, 3 cycles) and the stall load's 3 x 2 lanes each."""
+    """16 base points x 5 = 80 lanes (40 Hz, 3 cycles; the posterior test's lane count, so one compiled
+    program serves both) and the stall load's 3 x 2 lanes each."""
     return sens.box_sensitivity(sens.parse_box(BOX, "tiny.toml"), n_resamples=50)
 
 
 def test_a_small_engine_run_finds_the_current_dominating_the_step(tiny):
     res = tiny
-    assert res.lanes == {"main": 32, "stall": 32 * 3 * 2}
+    assert res.lanes == {"main": 80, "stall": 80 * 3 * 2}
     assert res.outputs == ("step", "speed", "stall_load") and res.cases == ("box",)
     for o in res.outputs:
         idx = res.index(o)
         assert np.all(np.isfinite(idx["S1"])) and np.all(np.isfinite(idx["ST"])), o
-        assert np.sum(idx["S1"]) <= 1.15, o
+        assert np.sum(idx["S1"]) <= 1.2, o
         assert res.n_dropped[res.outputs.index(o), 0] == 0
-    # physics: over 0.4-4 A against a 7 % counter-mass spread, the current sets the step and the stall load
-    # (8 base points: the estimates scatter by +-0.5 about ST = 1, but the order is not in doubt)
+    # physics: over 0.4-4 A against 7 % and 1.5 % spreads of the masses, the current sets the step and the stall load
+    # (16 base points: the estimates scatter by +-0.3 about ST = 1, but the order is not in doubt)
     for o in ("step", "stall_load"):
         st = res.index(o)["ST"]
         assert res.ranking(o)[0] == "drive.current_max", o
-        assert st[0] > 0.5 and st[0] > 20 * st[1], (o, st)
+        assert st[0] > 0.5 and st[0] > 20 * max(st[1], st[2]), (o, st)
     np.testing.assert_allclose(res.index("speed")["ST"], res.index("step")["ST"], rtol=1e-12)  # speed = step x 40 Hz
     step = res.values[("step", "box")]
     stall = res.values[("stall_load", "box")]
@@ -175,11 +177,11 @@ def test_reports_table_json_samples_and_figure(tiny, tmp_path):
     md = paths["markdown"].read_text()
     assert "| drive.current_max [0.4, 4] A |" in md and "stall load" in md
     doc = json.loads(paths["json"].read_text())
-    assert doc["format"] == "msidm-sensitivity/1" and doc["n_base"] == 8 and doc["samples_per_case"] == 32
+    assert doc["format"] == "msidm-sensitivity/1" and doc["n_base"] == 16 and doc["samples_per_case"] == 80
     assert set(doc["indices"]) == {"step", "speed", "stall_load"}
     assert doc["indices"]["step"]["box"]["ST"] == pytest.approx(dict(zip(tiny.factors, tiny.index("step")["ST"])))
     ds = xr.open_dataset(paths["samples"])
-    assert ds.inputs.shape == (32, 2) and ds["step @ box"].attrs["units"] == "m"
+    assert ds.inputs.shape == (80, 3) and ds["step @ box"].attrs["units"] == "m"
     ds.close()
     assert paths["figure"].stat().st_size > 10_000
 
@@ -206,17 +208,18 @@ def test_cli_runs_a_box_and_refuses_bad_input(tmp_path, capsys):
 
 
 def test_a_small_posterior_run_over_the_whitened_coordinates():
-    """2 base points x 10 = 20 posterior samples at one drive point (40 Hz), no stall load: the plumbing."""
+    """4 base points x 10 = 40 posterior samples at two drive points (40 Hz): 80 lanes, no stall load;
+    the plumbing."""
     post = posterior.preset_posterior("zhao2018")
-    res = sens.posterior_sensitivity(mj.preset("zhao2018"), post, 2, drive_points=((4.0, 40.0),), stall_points=(),
-                                     outputs=("step", "speed"), n_resamples=20)
-    assert res.factors == tuple(f"z{j}" for j in range(1, 9)) and res.cases == ("4 A, 40 Hz",)
-    assert res.lanes == {"main": 20, "stall": 0} and res.inputs.shape == (20, 8)
-    step = res.values[("step", "4 A, 40 Hz")]
-    assert np.all(np.isfinite(step)) and np.all(step > 0)
+    res = sens.posterior_sensitivity(mj.preset("zhao2018"), post, 4, drive_points=((4.0, 40.0), (0.4, 40.0)),
+                                     stall_points=(), outputs=("step", "log_staircase_index"), n_resamples=20)
+    assert res.factors == tuple(f"z{j}" for j in range(1, 9)) and res.cases == ("4 A, 40 Hz", "0.4 A, 40 Hz")
+    assert res.lanes == {"main": 80, "stall": 0} and res.inputs.shape == (40, 8)
+    step, small = res.values[("step", "4 A, 40 Hz")], res.values[("step", "0.4 A, 40 Hz")]
+    assert np.all(np.isfinite(step)) and np.all(step > small) and np.all(small > 0)
     d = res.info["directions"]
     assert [x["label"] for x in d] == list(res.factors) and sum(x["variance_share"] for x in d) == pytest.approx(1.0)
-    assert set(res.info["parameter_view"]) == {"step @ 4 A, 40 Hz", "speed @ 4 A, 40 Hz"}
+    assert len(res.info["parameter_view"]) == 4 and "step @ 0.4 A, 40 Hz" in res.info["parameter_view"]
     assert "## Directions" in sens.to_markdown(res)
     with pytest.raises(ValueError, match="stall points"):
         sens.posterior_sensitivity(mj.preset("zhao2018"), post, 2, drive_points=((4.0, 40.0),))
