@@ -195,16 +195,22 @@ def test_cli_runs_a_box_and_refuses_bad_input(tmp_path, capsys):
     out = capsys.readouterr()
     assert rc == 0, out.err
     assert out.out.strip().startswith("msidm sensitivity: wrote") and (tmp_path / "out" / "sensitivity.png").exists()
-    assert main(["sensitivity", "--box", str(box), "--samples", "12"]) == 2
+    out_dir = ["--out", str(tmp_path / "refused")]
+    assert main(["sensitivity", "--box", str(box), "--samples", "12", *out_dir]) == 2
     assert "power of 2" in capsys.readouterr().err
-    assert main(["sensitivity", "--box", str(box), "--posterior", "zhao2018"]) == 2
-    assert main(["sensitivity", "--posterior", "paper"]) == 2
+    assert main(["sensitivity", "--box", str(box), "--posterior", "zhao2018", *out_dir]) == 2
+    assert main(["sensitivity", "--box", str(box), "--drive", "4:10", *out_dir]) == 2
+    assert "go with --posterior" in capsys.readouterr().err
+    assert main(["sensitivity", "--posterior", "paper", *out_dir]) == 2
     assert "no shipped posterior" in capsys.readouterr().err
-    assert main(["sensitivity", "--posterior", "zhao2018", "--drive", "4"]) == 2
+    assert main(["sensitivity", "--posterior", "zhao2018", "--drive", "4", *out_dir]) == 2
     assert "CURRENT:FREQUENCY" in capsys.readouterr().err
-    assert main(["sensitivity", "--posterior", "zhao2018", "--drive", "400:10"]) == 2
+    assert main(["sensitivity", "--posterior", "zhao2018", "--drive", "400:10", *out_dir]) == 2
     assert "drive.current_max" in capsys.readouterr().err
-    assert main(["sensitivity", "--box", str(tmp_path / "missing.toml")]) == 2
+    assert main(["sensitivity", "--posterior", "zhao2018", "--drive", "4:10", "--stall-drive", "4:20", *out_dir]) == 2
+    assert "not one of the --drive points" in capsys.readouterr().err
+    assert main(["sensitivity", "--box", str(tmp_path / "missing.toml"), *out_dir]) == 2
+    assert not (tmp_path / "refused").exists()  # refused before the output folder is made
 
 
 def test_a_small_posterior_run_over_the_whitened_coordinates():

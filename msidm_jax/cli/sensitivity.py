@@ -109,11 +109,30 @@ def cmd_sensitivity(args):
         raise UserError("--preset, --drive and --stall-drive go with --posterior (a box file names its preset)")
     from .. import sensitivity as sens
 
-    box = sens.load_box(args.box) if args.box else None  # validated before JAX starts
-    post = None
-    if args.posterior:
+    # everything is validated before JAX starts or the output folder is made
+    if args.box:
+        box = sens.load_box(args.box)
+        if args.no_stall:
+            import dataclasses
+
+            box = dataclasses.replace(box, outputs=tuple(o for o in box.outputs if o != "stall_load"))
+    else:
+        from .._params import preset, set_params
+
         post, preset_name = _posterior(args.posterior)
-        preset_name = args.preset or preset_name
+        design = preset(args.preset or preset_name)
+        drive = tuple(args.drive) if args.drive else sens.DRIVE_POINTS
+        if args.stall_drive is not None:
+            stall = tuple(args.stall_drive)
+        else:
+            stall = tuple(p for p in sens.STALL_POINTS if p in drive) if not args.drive else drive
+        missing = [p for p in stall if p not in drive]
+        if missing:
+            raise UserError(f"--stall-drive {missing[0][0]:g}:{missing[0][1]:g} is not one of the --drive points")
+        for i, f in drive:  # a current outside its range is refused here (exit 2)
+            set_params(design, **{"drive.current_max": i, "drive.frequency": f})
+        # the speed at a drive point is step x frequency: its indices are the step's
+        outputs = ("step", "log_staircase_index") + (() if args.no_stall or not stall else ("stall_load",))
     check_writable(args.out, folder=True)
     import jax
 
@@ -124,31 +143,10 @@ def cmd_sensitivity(args):
     enable_x64()
     devices = jax.local_devices()[:args.devices]
     log = (lambda msg: print(f"msidm sensitivity: {msg}", file=sys.stderr, flush=True)) if args.progress else None
-    if box is not None:
-        if args.no_stall:
-            import dataclasses
-
-            box = dataclasses.replace(box, outputs=tuple(o for o in box.outputs if o != "stall_load"))
+    if args.box:
         res = sens.box_sensitivity(box, samples=args.samples, seed=args.seed, devices=devices, n_resamples=args.resamples,
                                    log=log)
     else:
-        from .._params import preset
-
-        design = preset(preset_name)
-        drive = tuple(args.drive) if args.drive else sens.DRIVE_POINTS
-        if args.stall_drive is not None:
-            stall = tuple(args.stall_drive)
-        else:
-            stall = tuple(p for p in sens.STALL_POINTS if p in drive) if not args.drive else drive
-        missing = [p for p in stall if p not in drive]
-        if missing:
-            raise UserError(f"--stall-drive {missing[0][0]:g}:{missing[0][1]:g} is not one of the --drive points")
-        # the speed at a drive point is step x frequency: its indices are the step's
-        outputs = ("step", "log_staircase_index") + (() if args.no_stall or not stall else ("stall_load",))
-        from .._params import set_params
-
-        for i, f in drive:  # a current outside its range is refused here (exit 2), before anything runs
-            set_params(design, **{"drive.current_max": i, "drive.frequency": f})
         res = sens.posterior_sensitivity(design, post, args.samples or 128, drive_points=drive, stall_points=stall,
                                          outputs=outputs, seed=args.seed or 0, devices=devices,
                                          n_resamples=args.resamples, name=args.posterior, log=log)
