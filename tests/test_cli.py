@@ -230,10 +230,10 @@ def test_frictionless_pipe_on_the_command_line(capsys):
 
 # --- one convention across the commands (issue 15, point 4) ---------------------------------
 
-COMMANDS = ("reproduce", "params", "simulate", "sweep", "optimize", "calibrate", "validate")
+COMMANDS = ("reproduce", "params", "simulate", "sweep", "optimize", "calibrate", "validate", "sensitivity")
 # the least each command needs to parse (nothing runs)
 MINIMAL = {"reproduce": [], "params": [], "simulate": [], "sweep": ["x.toml"], "optimize": ["x.toml", "--out", "o"],
-           "calibrate": [], "validate": []}
+           "calibrate": [], "validate": [], "sensitivity": ["--box", "x.toml"]}
 
 
 def _subparsers():
@@ -347,6 +347,24 @@ def test_sweep_outcome():
     assert outcome(ok) == (EXIT_OK, None)   # not steady / no stick-slip lanes are results of the sweep
     code, why = outcome({**ok, "failed": 1})
     assert code == EXIT_CARE and "1 of 4" in why and "s.nc" in why
+
+
+def test_sensitivity_outcome():
+    """5 where base points were left out of an output's indices, with the count; outputs not computed at
+    a case (the stall load at 120 Hz) are not flagged."""
+    import types
+
+    import numpy as np
+
+    from msidm_jax.cli.sensitivity import outcome
+
+    res = types.SimpleNamespace(outputs=("step", "stall_load"), cases=("a", "b"), n_base=64,
+                                n_used=np.array([[64, 63], [64, 0]]), n_dropped=np.array([[0, 1], [0, 0]]),
+                                ST=np.array([[[0.5, 0.5], [0.4, 0.6]], [[0.9, 0.1], [np.nan, np.nan]]]))
+    code, why = outcome(res)
+    assert code == EXIT_CARE and "step at b: 1 of 64 base points left out" in why and "stall_load" not in why
+    res.n_dropped[0, 1], res.n_used[0, 1] = 0, 64
+    assert outcome(res) == (EXIT_OK, None)
 
 
 def test_optimize_outcome():
