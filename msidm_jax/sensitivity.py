@@ -45,8 +45,8 @@ from ._config import check_parameter_name, check_parameter_value, parameter_unit
 from ._validation import ConfigError, parse_toml, read_text, unknown_key
 
 __all__ = ["Factor", "Box", "Sensitivity", "OUTPUTS", "DRIVE_POINTS", "STALL_POINTS", "unit_sample", "sobol_indices",
-           "function_sensitivity", "whitened", "load_box", "parse_box", "box_sensitivity", "posterior_sensitivity",
-           "engine_outputs", "to_markdown", "save", "plot"]
+           "function_sensitivity", "whitened", "correlation_ratio", "load_box", "parse_box", "box_sensitivity",
+           "posterior_sensitivity", "engine_outputs", "to_markdown", "to_dict", "save", "plot"]
 
 # output name -> (description, SI unit)
 OUTPUTS = {
