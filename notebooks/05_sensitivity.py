@@ -15,10 +15,10 @@
 #    most) and over the calibration's posterior (which model uncertainties dominate a prediction),
 #    every sample a lane of one engine run (docs/sensitivity.md).
 #
-# **Run time** (2 CPU cores): about 1.5 min at the small size (`MSIDM_SMALL=1`: 16 random designs,
-# 40 and 40 Sobol' samples, as the tests run it) and about 4 min at full size (512 designs, the box
-# at N = 64, the posterior at N = 32); compiling the gradient and the engine is most of the small
-# run. Figures go to `MSIDM_FIG_DIR` (default `notebooks/figures`).
+# **Run time** (2 CPU cores, measured 2026-12-17 on the shared machine): 75 s at the small size
+# (`MSIDM_SMALL=1`: 16 random designs, 40 and 40 Sobol' samples, as the tests run it) and 2 min at
+# full size (512 designs, the box at N = 64, the posterior at N = 32); compiling the gradient and the
+# engine is most of the small run. Figures go to `MSIDM_FIG_DIR` (default `notebooks/figures`).
 
 # %% tags=["parameters"]
 # Parameters: the only cell to change. MSIDM_SMALL=1 selects the small size (as the tests run it).
