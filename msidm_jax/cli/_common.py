@@ -9,7 +9,7 @@ Exit codes (README, "Command line"), the same for every command:
 - 5 ``EXIT_CARE``: finished, but the result needs care (one line on stderr says why): a
   ``simulate`` status other than ok or a broken validity limit, failed sweep lanes, optimizer constraints not met on the
   verified design, the paper's numbers missed by ``reproduce``, a calibration whose best start did
-  not converge.
+  not converge, a sensitivity study with base points left out of an output's indices.
 - 130 ``EXIT_INTERRUPTED``: interrupted (Ctrl-C).
 
 5 is the first code above the result statuses a run can report (``_metrics.STATUS_MESSAGES`` 0-4 and
@@ -54,6 +54,14 @@ def int_at_least(minimum, name=None):
 
 positive_int = int_at_least(1, "positive_int")
 non_negative_int = int_at_least(0, "non_negative_int")
+
+
+def power_of_two(text):
+    """An argparse type: an integer power of 2, at least 2 (a Sobol' sequence's balanced sizes)."""
+    value = int_at_least(2)(text)
+    if value & (value - 1):
+        raise argparse.ArgumentTypeError(f"{value} must be a power of 2 (2, 4, 8, ...)")
+    return value
 
 
 def number(text):
