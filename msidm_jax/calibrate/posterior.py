@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Posterior", "laplace", "save", "load", "preset_posterior", "posterior_designs", "FORMAT"]
+__all__ = ["Posterior", "laplace", "save", "load", "preset_posterior", "posterior_designs", "FORMAT", "log_prior",
+           "draw_residuals", "check_draws", "weights_ess", "apply_check", "CHECK_MODES"]
 
 FORMAT = "msidm-posterior/1"
 
@@ -45,6 +46,7 @@ class Posterior:
     method: str = "laplace"
     source: str = ""        # what was fitted to what
     diagnostics: dict = dataclasses.field(default_factory=dict)
+    log_weights: np.ndarray | None = None  # (S,) importance log-weights of the draws (``check_draws``), or None
 
     def __post_init__(self):
         n = len(self.names)
@@ -52,6 +54,9 @@ class Posterior:
             raise ValueError(f"posterior draws have shape {self.draws.shape}, expected (S, {n}) for {n} names")
         if self.draws.shape[0] < 1:
             raise ValueError("a posterior needs at least one draw")
+        if self.log_weights is not None and np.shape(self.log_weights) != (self.draws.shape[0],):
+            raise ValueError(f"posterior log_weights have shape {np.shape(self.log_weights)}, "
+                             f"expected ({self.draws.shape[0]},), one per draw")
 
     @property
     def n_draws(self) -> int:
@@ -66,12 +71,44 @@ class Posterior:
         q = (1 - level) / 2
         return np.quantile(self.draws, q, axis=0), np.quantile(self.draws, 1 - q, axis=0)
 
+    def weights(self):
+        """The draws' normalized importance weights (equal without ``log_weights``)."""
+        if self.log_weights is None:
+            return np.full(self.n_draws, 1 / self.n_draws)
+        lw = np.asarray(self.log_weights, float)
+        w = np.exp(lw - np.max(lw[np.isfinite(lw)])) if np.any(np.isfinite(lw)) else np.zeros_like(lw)
+        w = np.where(np.isfinite(w), w, 0.0)
+        return w / w.sum() if w.sum() > 0 else np.full(self.n_draws, 1 / self.n_draws)
+
+    def weighted_interval(self, level: float = 0.9):
+        """(lo, hi) of each value's central ``level`` interval with the importance weights."""
+        w = self.weights()
+        q = (1 - level) / 2
+        lo, hi = [], []
+        for j in range(self.draws.shape[1]):
+            order = np.argsort(self.draws[:, j])
+            cdf = np.cumsum(w[order]) - w[order] / 2
+            x = self.draws[order, j]
+            lo.append(np.interp(q, cdf, x))
+            hi.append(np.interp(1 - q, cdf, x))
+        return np.array(lo), np.array(hi)
+
+    def resample(self, n: int | None = None, seed: int = 0) -> "Posterior":
+        """``n`` draws (default S) drawn with replacement in proportion to the importance weights
+        (sampling-importance-resampling): an unweighted sample of the corrected posterior, with
+        repeats; worth as many distinct draws as the weights' ``weights_ess``."""
+        n = self.n_draws if n is None else n
+        idx = np.sort(np.random.default_rng(seed).choice(self.n_draws, n, replace=True, p=self.weights()))
+        return dataclasses.replace(self, draws=self.draws[idx], log_weights=None,
+                                   diagnostics={**self.diagnostics, "resampled": dict(seed=int(seed), draws=int(n))})
+
     def subset(self, n: int, seed: int = 0) -> "Posterior":
         """``n`` of the draws (the first n if n >= S: all), chosen without replacement (seeded)."""
         if n >= self.n_draws:
             return self
         idx = np.sort(np.random.default_rng(seed).choice(self.n_draws, n, replace=False))
-        return dataclasses.replace(self, draws=self.draws[idx])
+        lw = None if self.log_weights is None else self.log_weights[idx]
+        return dataclasses.replace(self, draws=self.draws[idx], log_weights=lw)
 
 
 def prior_log(lo, hi):
@@ -109,6 +146,136 @@ def laplace(result, ident=None, *, n_draws: int = 1000, seed: int = 0) -> Poster
                      source=str(problem.targets.name or "data"), diagnostics=diag)
 
 
+def log_prior(theta, lo, hi):
+    """The prior's log-density of log-values ``theta`` (..., n), up to a constant, inside the
+    ranges: each log-value normal about its range's log-midpoint with a quarter of its log-range
+    as sigma (the truncation to the box is left to the caller: the draws and the sampler's map
+    never leave it)."""
+    m0, s0 = prior_log(lo, hi)
+    return -0.5 * (((theta - m0) / s0) ** 2).sum(axis=-1)
+
+
+def draw_residuals(problem, draws):
+    """(S, m) data residuals (``problem.data_residuals``' vector) of each of the (S, n) draws: every
+    draw's target conditions as lanes of one batch-engine run (a trajectory target, if any, one
+    draw after another through ``simulate``). A draw whose simulation fails has NaN residuals."""
+    import jax
+    import jax.numpy as jnp
+
+    from .._engine import broadcast_design, simulate_batch
+    from .._params import set_params
+    from .problem import condition_residuals, trajectory_residuals, with_fitted
+
+    draws = np.asarray(draws, float)
+    s, n = draws.shape
+    conds = problem.targets.conditions()
+    parts = []
+    if problem.targets.trajectory is not None:
+        run = jax.jit(lambda vs: jax.lax.map(lambda v: trajectory_residuals(problem, v), vs))
+        parts.append(np.asarray(run(jnp.asarray(draws))))
+    if conds:
+        c = len(conds)
+
+        def run(vs):
+            flat = jnp.repeat(vs, c, axis=0)  # lane k * c + i: draw k at condition i
+            d = with_fitted(broadcast_design(problem.base, s * c), problem.names, [flat[:, j] for j in range(n)])
+            d = set_params(d, **{"drive.current_max": jnp.tile(jnp.array([i for i, _ in conds]), s),
+                                 "drive.frequency": jnp.tile(jnp.array([f for _, f in conds]), s)})
+            r = simulate_batch(d, problem.n_cycles, n_transient=problem.n_transient, smooth=False)
+            r = jax.tree.map(lambda x: x.reshape((s, c) + x.shape[1:]), r)
+            return condition_residuals(problem, r)
+
+        parts.append(np.asarray(jax.jit(run)(jnp.asarray(draws))))
+    return np.concatenate(parts, axis=1)
+
+
+def hinge_rows(problem):
+    """Indices, in the data residual vector, of the one-sided stick-slip conditions ("clear
+    stick-slip": zero below margin -0.5), with their labels."""
+    k = (len(problem.targets.trajectory.time) if problem.targets.trajectory is not None else 0) \
+        + len(problem.targets.steps)
+    rows = [(k + j, t) for j, t in enumerate(problem.targets.stick_slip) if not t.lost]
+    return [r for r, _ in rows], [f"clear stick-slip at {t.current:g} A, {t.frequency:g} Hz" for _, t in rows]
+
+
+def weights_ess(log_weights):
+    """Kish's effective sample size of importance weights, (sum w)^2 / sum w^2 (0 if none is finite)."""
+    lw = np.asarray(log_weights, float)
+    if not np.any(np.isfinite(lw)):
+        return 0.0
+    w = np.exp(lw - np.max(lw[np.isfinite(lw)]))
+    w = np.where(np.isfinite(w), w, 0.0)
+    return float(w.sum() ** 2 / np.sum(w ** 2))
+
+
+def check_draws(problem, post: Posterior, residuals=None) -> dict:
+    """The Laplace draws against the model itself: each draw's data residuals through the batch
+    engine (``draw_residuals``, or ``residuals`` when already computed), the fraction that violate
+    a one-sided stick-slip condition (its hinge residual > 0: the model no longer shows clear
+    stick-slip there; the Laplace normal cannot know, the hinge is flat at the optimum) or whose
+    simulation fails, and importance log-weights: the exact log-posterior (-0.5 |residuals|^2 +
+    ``log_prior``) minus the Laplace normal's log-density (both up to constants; the truncation to
+    the ranges is common to both), -inf for a failed draw. Kish's effective sample size of the
+    weights says how far the normal is from the exact posterior (S: identical)."""
+    res = draw_residuals(problem, post.draws) if residuals is None else np.asarray(residuals, float)
+    theta = np.log(post.draws)
+    failed = ~np.all(np.isfinite(res), axis=1)
+    rows, labels = hinge_rows(problem)
+    hinge = np.nan_to_num(res[:, rows], nan=np.inf) > 0 if rows else np.zeros((len(res), 0), bool)
+    violating = np.any(hinge, axis=1) & ~failed
+    d = theta - post.mean_log
+    log_q = -0.5 * np.einsum("si,ij,sj->s", d, np.linalg.inv(post.cov_log), d)
+    log_post = -0.5 * np.sum(np.where(np.isfinite(res), res, 0.0) ** 2, axis=1) + log_prior(theta, post.lo, post.hi)
+    log_w = np.where(failed, -np.inf, log_post - log_q)
+    finite = np.isfinite(log_w)
+    if np.any(finite):
+        log_w = np.where(finite, log_w - np.max(log_w[finite]), -np.inf)
+    ess = weights_ess(log_w)
+    return dict(residuals=res, violating=violating, failed=failed, log_weights=log_w,
+                summary=dict(draws=int(len(res)), violating_fraction=float(np.mean(violating)),
+                             failed_fraction=float(np.mean(failed)),
+                             violating_by_condition={lab: float(np.mean(hinge[:, j] & ~failed))
+                                                     for j, lab in enumerate(labels)},
+                             weights_ess=ess, weights_ess_fraction=ess / len(res)))
+
+
+CHECK_MODES = ("weights", "reject", "none")
+
+
+def apply_check(problem, post: Posterior, mode: str = "weights", log=None) -> Posterior:
+    """``check_draws`` on a Laplace posterior and what it does to the draws (``mode``):
+    ``weights`` keeps every draw and attaches its importance log-weight; ``reject`` also drops the
+    draws that violate a one-sided stick-slip condition or whose simulation fails (the rest keep
+    their weights); ``none`` checks nothing. The check's summary goes into the diagnostics."""
+    log = log or (lambda *a: None)
+    if mode not in CHECK_MODES:
+        raise ValueError(f"draw check {mode!r}: one of {', '.join(CHECK_MODES)}")
+    if mode == "none":
+        return post
+    chk = check_draws(problem, post)
+    summary = dict(chk["summary"], mode=mode)
+    log(f"msidm calibrate: {summary['draws']} Laplace draws simulated: {100 * summary['violating_fraction']:.1f} % "
+        f"violate a one-sided stick-slip condition, {100 * summary['failed_fraction']:.1f} % fail; importance "
+        f"weights' effective sample size {summary['weights_ess']:.1f} ({100 * summary['weights_ess_fraction']:.1f} %)")
+    if summary["weights_ess_fraction"] < POOR_ESS_FRACTION:
+        log("msidm calibrate: the Laplace normal is far from the exact posterior here (weights' effective sample "
+            f"size below {100 * POOR_ESS_FRACTION:.0f} %): --sampler nuts samples the exact one")
+    keep = np.ones(post.n_draws, bool)
+    if mode == "reject":
+        keep = ~(chk["violating"] | chk["failed"])
+        if not np.any(keep):
+            raise RuntimeError("every Laplace draw violates a stick-slip condition or fails: nothing left to keep "
+                               "(--draw-check weights keeps them with their weights)")
+        summary["kept"] = int(keep.sum())
+    return dataclasses.replace(post, draws=post.draws[keep], log_weights=chk["log_weights"][keep],
+                               diagnostics={**post.diagnostics, "check": summary})
+
+
+# Below this fraction of effective draws the importance weights say the Laplace normal misses the
+# exact posterior's shape (and a weighted estimate rests on few draws).
+POOR_ESS_FRACTION = 0.1
+
+
 def _truncated_normal(mean, cov, a, b, n, seed):
     """n draws of N(mean, cov) inside the box [a, b] by redrawing those outside; returns (draws,
     fraction of draws that had to be redrawn)."""
@@ -137,6 +304,8 @@ def save(path, post: Posterior):
                lo=_array(post.lo), hi=_array(post.hi), optimum=_array(post.optimum),
                mean_log=_array(post.mean_log), cov_log=_array(post.cov_log), draws=_array(post.draws),
                diagnostics=post.diagnostics)
+    if post.log_weights is not None:
+        doc["log_weights"] = [float(w) if np.isfinite(w) else None for w in post.log_weights]  # None: weight 0
     atomic_write(Path(path), lambda tmp: tmp.write_text(json.dumps(doc)))
 
 
@@ -161,10 +330,16 @@ def load(path) -> Posterior:
     draws = np.asarray(doc["draws"], float)
     if not np.all(np.isfinite(draws)) or np.any(draws <= 0):
         raise ValueError(f"posterior file {path}: draws must be finite and positive")
-    return Posterior(names=tuple(doc["names"]), lo=np.asarray(doc["lo"], float), hi=np.asarray(doc["hi"], float),
-                     optimum=np.asarray(doc["optimum"], float), mean_log=np.asarray(doc["mean_log"], float),
-                     cov_log=np.asarray(doc["cov_log"], float), draws=draws, method=str(doc.get("method", "")),
-                     source=str(doc.get("source", "")), diagnostics=dict(doc.get("diagnostics", {})))
+    lw = doc.get("log_weights")
+    lw = None if lw is None else np.array([-np.inf if w is None else w for w in lw], float)
+    try:
+        return Posterior(names=tuple(doc["names"]), lo=np.asarray(doc["lo"], float), hi=np.asarray(doc["hi"], float),
+                         optimum=np.asarray(doc["optimum"], float), mean_log=np.asarray(doc["mean_log"], float),
+                         cov_log=np.asarray(doc["cov_log"], float), draws=draws, method=str(doc.get("method", "")),
+                         source=str(doc.get("source", "")), diagnostics=dict(doc.get("diagnostics", {})),
+                         log_weights=lw)
+    except ValueError as exc:
+        raise ValueError(f"posterior file {path}: {exc}") from None
 
 
 def paper_preset_laplace(name: str = "zhao2018", n_draws: int = 1000, seed: int = 0) -> Posterior:

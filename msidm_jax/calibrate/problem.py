@@ -23,7 +23,8 @@ from .._friction import critical_damping
 from .._params import get_param, set_params
 
 __all__ = ["FitParameter", "StepTarget", "StickSlip", "TrajectoryTarget", "Targets", "Problem", "PARAMETERS", "PAPER_TARGETS",
-           "BRISTLE_DAMPING_RATIO", "to_values", "from_values", "design_of", "with_fitted", "stick_margin"]
+           "BRISTLE_DAMPING_RATIO", "to_values", "from_values", "design_of", "with_fitted", "stick_margin",
+           "condition_residuals"]
 
 # A pseudo-parameter: the bristle damping sigma1 as a fraction of critical damping 2 sqrt(sigma0 M).
 BRISTLE_DAMPING_RATIO = "friction.bristle_damping_ratio"
@@ -260,20 +261,27 @@ def data_residuals(problem: Problem, values):
     if problem.targets.trajectory is not None and not problem.targets.conditions():
         return trajectory_residuals(problem, values), None
     r = simulate_conditions(problem, values)
-    n_steps = len(problem.targets.steps)
     parts = []
     if problem.targets.trajectory is not None:
         parts.append(trajectory_residuals(problem, values))
+    return jnp.concatenate(parts + [condition_residuals(problem, r)]), r
+
+
+def condition_residuals(problem: Problem, r):
+    """The step and stick-slip residuals of the engine's results ``r`` at the target conditions
+    (lanes in ``Targets.conditions`` order; leading batch axes allowed: ``r.steady_step`` (..., C))."""
+    n_steps = len(problem.targets.steps)
+    parts = []
     if n_steps:
         meas = jnp.array([t.step for t in problem.targets.steps])
         sigma = jnp.array([t.sigma for t in problem.targets.steps])
-        parts.append((r.steady_step[:n_steps] - meas) / sigma)
+        parts.append((r.steady_step[..., :n_steps] - meas) / sigma)
     if problem.targets.stick_slip:
-        m = stick_margin(r.steps[n_steps:], r.rest_motion[n_steps:], problem.n_transient)
+        m = stick_margin(r.steps[..., n_steps:, :], r.rest_motion[..., n_steps:, :], problem.n_transient)
         tol = jnp.array([t.tolerance for t in problem.targets.stick_slip])
         lost = jnp.array([t.lost for t in problem.targets.stick_slip])
         parts.append(jnp.where(lost, m / tol, jax.nn.relu(m + 0.5) / tol))
-    return jnp.concatenate(parts), r
+    return jnp.concatenate(parts, axis=-1)
 
 
 def residuals(u, problem: Problem):

@@ -115,8 +115,57 @@ def identifiability_table(result, ident, *, pinned=0.1):
     return lines
 
 
-def write_report(out_dir, result, ident, extra: dict | None = None):
-    """calibration.md and calibration.json in ``out_dir``."""
+def posterior_lines(post, level: float = 0.9):
+    """Markdown lines: the posterior's method, each value's ``level`` interval (weighted beside
+    unweighted where the draws carry importance weights) and its diagnostics."""
+    d = post.diagnostics
+    lo, hi = post.interval(level)
+    weighted = post.log_weights is not None
+    lines = [f"Method: {post.method}, {post.n_draws} draws in posterior.json (docs/calibration.md, \"Posterior\"). "
+             f"Central {100 * level:.0f} % intervals; they cover the parameters' uncertainty given the data, "
+             "their sigmas and the priors, not the model's own form error.", ""]
+    head = "| parameter | fitted | interval |" + (" importance-weighted interval |" if weighted else "")
+    lines += [head, "|---|---:|---|" + ("---|" if weighted else "")]
+    if weighted:
+        wlo, whi = post.weighted_interval(level)
+    for j, name in enumerate(post.names):
+        row = f"| {name} | {post.optimum[j]:.4g} | {lo[j]:.4g} – {hi[j]:.4g} |"
+        lines.append(row + (f" {wlo[j]:.4g} – {whi[j]:.4g} |" if weighted else ""))
+    if post.method == "nuts":
+        lines += ["", f"NUTS: {d['chains']} chains × {d['draws_per_chain']} draws after {d['warmup']} warm-up steps; "
+                  f"largest R-hat {d['max_rhat']:.3f}, smallest bulk ESS {d['min_ess_bulk']:.0f}, {d['divergences']} "
+                  f"divergences ({d['warmup_divergences']} in warm-up), {d['gradient_evaluations']} gradients, "
+                  f"{d['seconds']:.0f} s ({d['seconds_per_gradient']:.2f} s per gradient)."]
+    chk = d.get("check")
+    if chk:
+        by = ", ".join(f"{k}: {100 * v:.1f} %" for k, v in chk["violating_by_condition"].items())
+        lines += ["", f"Check of the Laplace draws through the engine ({chk['mode']}): {100 * chk['violating_fraction']:.1f} % "
+                  f"violate a one-sided stick-slip condition ({by or 'none in the targets'}), "
+                  f"{100 * chk['failed_fraction']:.1f} % fail; effective sample size of the importance weights "
+                  f"{chk['weights_ess']:.1f} of {chk['draws']} ({100 * chk['weights_ess_fraction']:.1f} %)"
+                  + (f"; {chk['kept']} draws kept." if "kept" in chk else ".")]
+        from .posterior import POOR_ESS_FRACTION
+
+        if chk["weights_ess_fraction"] < POOR_ESS_FRACTION:
+            lines += ["", "The Laplace normal is far from the exact posterior here: its intervals are not to be "
+                      "trusted, and the weighted ones rest on few draws. `--sampler nuts` samples the exact posterior."]
+    return lines
+
+
+def posterior_summary(post, level: float = 0.9) -> dict:
+    """The posterior's intervals and diagnostics for calibration.json."""
+    lo, hi = post.interval(level)
+    out = dict(method=post.method, draws=post.n_draws, level=level, lower=dict(zip(post.names, map(float, lo))),
+               upper=dict(zip(post.names, map(float, hi))),
+               diagnostics={k: v for k, v in post.diagnostics.items() if k != "laplace_mean_log"})
+    if post.log_weights is not None:
+        wlo, whi = post.weighted_interval(level)
+        out.update(weighted_lower=dict(zip(post.names, map(float, wlo))), weighted_upper=dict(zip(post.names, map(float, whi))))
+    return out
+
+
+def write_report(out_dir, result, ident, extra: dict | None = None, post=None):
+    """calibration.md and calibration.json in ``out_dir`` (with ``post``, a ``Posterior``: its section)."""
     out = Path(out_dir)
     prob = result.problem
     lines = ["# Calibration", "", f"Targets: {prob.targets.name or 'user data'}; {len(prob.parameters)} fitted "
@@ -148,6 +197,8 @@ def write_report(out_dir, result, ident, extra: dict | None = None):
     lines += identifiability_table(result, ident)
     lines += ["", "Profiles (objective along each parameter over its range, the others at the optimum): "
               "identifiability.png."]
+    if post is not None:
+        lines += ["", "## Posterior", ""] + posterior_lines(post)
     if extra:
         lines += ["", "## Notes", ""] + [f"- {k}: {v}" for k, v in extra.items()]
     atomic_write(out / "calibration.md", lambda tmp: tmp.write_bytes(("\n".join(lines) + "\n").encode()))
@@ -157,5 +208,7 @@ def write_report(out_dir, result, ident, extra: dict | None = None):
                                 cost=s["cost"], steps=s["steps"]) for s in result.starts],
                    singular_values=[float(s) for s in ident["singular_values"]],
                    directions=np.asarray(ident["directions"]).tolist(), seconds=result.seconds, **(extra or {}))
+    if post is not None:
+        summary["posterior"] = posterior_summary(post)
     atomic_write(out / "calibration.json", lambda tmp: tmp.write_bytes(json.dumps(summary, indent=2, default=float).encode()))
 

@@ -62,9 +62,15 @@ def data_problem(data, base, fit_names=DEFAULT_DATA_FIT, n_cycles: int = 8) -> P
 
 
 def run_calibration(problem: Problem, out_dir, *, starts: int = 4, seed: int = 0, preset_name="calibrated",
-                    description="", log=print, frequency_scan=True, n_draws: int = 1000):
-    """Fit, analyse identifiability, write preset.toml, posterior.json (``n_draws`` draws of the
-    Laplace approximation, ``calibrate.posterior``), calibration.md/.json and identifiability.png."""
+                    description="", log=print, frequency_scan=True, n_draws: int = 1000, sampler: str = "laplace",
+                    chains: int = 4, warmup: int = 100, draw_check: str = "weights"):
+    """Fit, analyse identifiability, write preset.toml, posterior.json, calibration.md/.json and
+    identifiability.png. The posterior (``calibrate.posterior``, docs/calibration.md "Posterior"):
+    ``sampler="laplace"``: ``n_draws`` draws of the Laplace approximation at the optimum, checked
+    through the engine as ``draw_check`` says (``posterior.apply_check``: importance weights, or
+    rejection of the draws that break a stick-slip condition, or nothing); ``"nuts"``: NUTS
+    (``calibrate.sampler``) warm-started from it, ``chains`` chains of ceil(n_draws / chains) draws
+    after ``warmup`` adaptation steps."""
     from . import posterior
     from .fit import fit, identifiability
     from .report import plot_identifiability, write_preset, write_report
@@ -87,12 +93,30 @@ def run_calibration(problem: Problem, out_dir, *, starts: int = 4, seed: int = 0
     log(f"msidm calibrate: wrote {out / 'preset.toml'}; identifiability (Jacobian and profiles at the optimum)")
     ident = identifiability(result)
     post = posterior.laplace(result, ident, n_draws=n_draws, seed=seed)
+    if sampler == "nuts":
+        from .sampler import nuts
+
+        per_chain = -(-n_draws // chains)
+        log(f"msidm calibrate: NUTS, {chains} chains of {warmup} warm-up steps and {per_chain} draws, from the "
+            "Laplace approximation")
+        post = nuts(problem, post, chains=chains, draws=per_chain, warmup=warmup, seed=seed, log=log)
+        d = post.diagnostics
+        log(f"msidm calibrate: NUTS: largest R-hat {d['max_rhat']:.3f}, smallest bulk ESS {d['min_ess_bulk']:.0f}, "
+            f"{d['divergences']} divergences, {d['gradient_evaluations']} gradients in {d['seconds']:.0f} s")
+        what = f"{post.n_draws} NUTS draws"
+    elif sampler == "laplace":
+        post = posterior.apply_check(problem, post, draw_check, log=log)
+        what = f"{post.n_draws} draws of the Laplace approximation" + (
+            {"weights": ", with importance weights", "reject": ", those that break a stick-slip condition rejected"}
+            .get(draw_check, ""))
+    else:
+        raise ValueError(f"sampler {sampler!r}: one of laplace, nuts")
     posterior.save(out / "posterior.json", post)
-    log(f"msidm calibrate: wrote {out / 'posterior.json'} ({post.n_draws} draws of the Laplace approximation)")
+    log(f"msidm calibrate: wrote {out / 'posterior.json'} ({what})")
     extra = {}
     if frequency_scan:
         extra.update(mechanism_summary(result.design, log=log)[0])
-    write_report(out, result, ident, extra)
+    write_report(out, result, ident, extra, post=post)
     plot_identifiability(out / "identifiability.png", result, ident)
     log(f"msidm calibrate: wrote preset.toml, calibration.md, calibration.json, identifiability.png to {out}")
     return result, ident, extra, post

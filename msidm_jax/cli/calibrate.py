@@ -2,6 +2,7 @@
 
     msidm calibrate [--out DIR]                                  # the paper's reported results
     msidm calibrate --data FILE.csv [--preset P] [--fit NAME ...] [--out DIR]
+    ... [--draws N] [--sampler laplace|nuts] [--chains N] [--warmup N] [--draw-check weights|reject|none]
 
 Writes DIR/preset.toml (usable as ``--preset DIR/preset.toml`` by every command),
 DIR/posterior.json (draws of the fitted values, ``calibrate.posterior``), calibration.md, calibration.json and identifiability.png (docs/calibration.md).
@@ -33,8 +34,20 @@ def add_parser(sub):
     c.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
                    help="random seed of the starts after the first (default 0)")
     c.add_argument("--draws", type=positive_int, default=1000, metavar="N",
-                   help="draws of the posterior (Laplace approximation at the optimum) written to DIR/posterior.json, "
-                        "which --posterior options read (default 1000)")
+                   help="draws of the posterior written to DIR/posterior.json, which --posterior options read; with "
+                        "--sampler nuts the total over the chains (default 1000)")
+    c.add_argument("--sampler", choices=("laplace", "nuts"), default="laplace",
+                   help="laplace: the Laplace approximation at the optimum (data Jacobian plus prior, cheap); nuts: "
+                        "NUTS on the exact posterior through the simulator's gradients, warm-started from it (needs "
+                        "pip install 'msidm_jax[uq]'; hours on the paper problem: docs/calibration.md) (default laplace)")
+    c.add_argument("--chains", type=int_at_least(2), default=4, metavar="N",
+                   help="NUTS chains, at least 2 (R-hat compares them) (default 4)")
+    c.add_argument("--warmup", type=non_negative_int, default=100, metavar="N",
+                   help="NUTS step-size adaptation steps per chain before its draws (default 100)")
+    c.add_argument("--draw-check", choices=("weights", "reject", "none"), default="weights",
+                   help="the Laplace draws simulated through the engine: weights keeps them with importance weights "
+                        "(exact over Laplace density), reject also drops those that break a one-sided stick-slip "
+                        "condition, none skips the check (default weights)")
     c.add_argument("--out", default="calibration", metavar="DIR", help="output folder (default ./calibration)")
     c.set_defaults(func=cmd_calibrate)
     return c
@@ -45,6 +58,13 @@ def cmd_calibrate(args):
 
     if args.data is None and args.fit:
         raise UserError("--fit needs --data: the paper calibration fits its own parameter set")
+    if args.sampler == "nuts":
+        from ..calibrate.sampler import require_uq
+
+        try:
+            require_uq()  # before the fit: an hour of fitting is not lost to a missing package
+        except RuntimeError as exc:
+            raise UserError(f"--sampler nuts: {exc}") from None
     enable_x64()
     from .._params import preset
     from ..calibrate import run
@@ -68,6 +88,7 @@ def cmd_calibrate(args):
     lines = []
     result, _, _, _ = run.run_calibration(problem, args.out, starts=args.starts, seed=args.seed, preset_name=name,
                         description=description, frequency_scan=args.data is None, n_draws=args.draws,
+                        sampler=args.sampler, chains=args.chains, warmup=args.warmup, draw_check=args.draw_check,
                         log=calibration_log(args.progress, args.quiet, lines))
     if args.quiet and lines:
         print(lines[-1])  # the last line of the log: what was written where
@@ -88,10 +109,11 @@ def calibration_outcome(result):
 
 def calibration_log(progress, quiet, lines):
     """The log for ``run_calibration``: everything with progress; without it, all but the
-    per-start lines of the fit (``calibrate.fit``: "  start k/N: cost ..."); ``quiet``: collected
+    per-start lines of the fit (``calibrate.fit``: "  start k/N: cost ...") and the sampler's progress
+    lines ("  nuts: ..."); ``quiet``: collected
     into ``lines``, of which the command prints the last."""
     if quiet:
         return lines.append
     if progress:
         return print
-    return lambda msg: None if str(msg).startswith("  start ") else print(msg)
+    return lambda msg: None if str(msg).startswith(("  start ", "  nuts: ")) else print(msg)

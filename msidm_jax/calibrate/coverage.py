@@ -1,0 +1,98 @@
+"""Does the posterior's interval cover the truth as often as it says? A synthetic-data check.
+
+For a calibration problem of step targets whose measured values are replaced, seed after seed,
+by the model's steps at known parameter values plus Gaussian noise of each target's sigma, every
+data set is fitted (Levenberg-Marquardt as ``fit.fit``: the same residuals with the weak prior,
+the same solver and tolerances) and its Laplace posterior formed (``posterior.laplace``: the data
+Jacobian at the optimum plus the prior); ``synthetic_coverage`` counts how often each value's
+central interval covers its true value. The measured steps enter the compiled fit as an argument,
+so one compilation serves every seed (``fit.fit`` bakes a problem's data into its program).
+Each fit starts at the true values (as ``msidm calibrate --data`` starts at its base preset's);
+a fit that does not converge is reported and counts as a miss.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from .fit import FitResult
+from .posterior import laplace
+from .problem import Problem, Targets, data_residuals, from_values, to_values
+
+__all__ = ["synthetic_coverage", "binomial_interval"]
+
+
+def synthetic_coverage(problem: Problem, true_values, seeds, *, level: float = 0.9, n_draws: int = 2000,
+                       max_steps: int = 60, rtol: float = 1e-3, atol: float = 1e-3, log=None) -> dict:
+    """Fit ``len(seeds)`` synthetic data sets (the problem's step targets at ``true_values``, noise
+    of each target's sigma, ``np.random.default_rng(seed)``) and count the ``level`` intervals of
+    each Laplace posterior that cover the true values. Returns dict(covered (K, n) bool, lower,
+    upper, values (K, n), converged (K,), steps (K,), z (K, n): (log fitted - log true) / the
+    posterior's sd, coverage (n,), k, level, clean (the noise-free steps), sigma).
+
+    The tolerances are ``fit``'s 1e-5 loosened to 1e-3 in u (0.2 % in a value): near the optimum
+    the engine's adaptive steps make the residuals rough at ~1e-4, and Levenberg-Marquardt then
+    takes 30-40 steps to move the values by ~0.02 %, a hundredth of the posterior's width."""
+    log = log or (lambda *a: None)
+    if problem.targets.stick_slip or problem.targets.trajectory is not None or not problem.targets.steps:
+        raise ValueError("synthetic_coverage needs a problem of step targets only")
+    true_values = np.asarray(true_values, float)
+    steps = problem.targets.steps
+    sigma = np.array([t.sigma for t in steps])
+    # the residuals with every measured step 0: (model step) / sigma; the data enter as an argument
+    zero = dataclasses.replace(problem, targets=Targets(steps=tuple(dataclasses.replace(t, step=0.0) for t in steps),
+                                                        name=problem.targets.name))
+
+    def res(u, y):
+        model, _ = data_residuals(zero, to_values(zero, u))
+        return jnp.concatenate([model - y, problem.prior_weight * u])
+
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+
+    @jax.jit
+    def solve(u0, y):
+        sol = optx.least_squares(res, solver, u0, args=y, max_steps=max_steps, throw=False)
+        return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
+
+    jac_log = jax.jit(jax.jacfwd(lambda lv: data_residuals(zero, jnp.exp(lv))[0]))
+    res_j = jax.jit(res)
+    u_true = jnp.asarray(from_values(problem, true_values))
+    clean = np.asarray(res_j(u_true, jnp.zeros(sigma.size)))[:sigma.size] * sigma
+    out = dict(covered=[], lower=[], upper=[], values=[], converged=[], steps=[], z=[])
+    for k, seed in enumerate(seeds):
+        meas = clean + sigma * np.random.default_rng(seed).standard_normal(sigma.size)
+        u, ok, nsteps = solve(u_true, jnp.asarray(meas / sigma))
+        values = np.asarray(to_values(problem, u))
+        r = np.asarray(res_j(u, jnp.asarray(meas / sigma)))
+        data = r[:-len(values)]
+        data_problem = dataclasses.replace(problem, targets=Targets(
+            steps=tuple(dataclasses.replace(t, step=float(m)) for t, m in zip(steps, meas)), name=f"synthetic seed {seed}"))
+        result = FitResult(problem=data_problem, values=values, cost=0.5 * float(r @ r), data_cost=0.5 * float(data @ data),
+                           residuals=data, starts=[], seconds=0.0)
+        jac = np.asarray(jac_log(jnp.log(jnp.asarray(values))))
+        ident = dict(jacobian=jac, singular_values=np.linalg.svd(jac, compute_uv=False))
+        post = laplace(result, ident, n_draws=n_draws, seed=seed)
+        lo, hi = post.interval(level)
+        covered = (lo <= true_values) & (true_values <= hi) & bool(ok)
+        z = (np.log(values) - np.log(true_values)) / post.sd_log()
+        for key, v in zip(("covered", "lower", "upper", "values", "converged", "steps", "z"),
+                          (covered, lo, hi, values, bool(ok), int(nsteps), z)):
+            out[key].append(v)
+        log(f"  seed {seed}: {int(nsteps)} steps, covered {covered.astype(int).tolist()}")
+    out = {key: np.asarray(v) for key, v in out.items()}
+    out.update(coverage=out["covered"].mean(axis=0), k=len(seeds), level=level, clean=clean, sigma=sigma,
+               names=problem.names, true_values=true_values)
+    return out
+
+
+def binomial_interval(hits: int, k: int, z: float = 1.96):
+    """Wilson's score interval of a binomial proportion (``z`` = 1.96: 95 %)."""
+    p = hits / k
+    centre = (p + z * z / (2 * k)) / (1 + z * z / k)
+    half = z * np.sqrt(p * (1 - p) / k + z * z / (4 * k * k)) / (1 + z * z / k)
+    return float(centre - half), float(centre + half)
