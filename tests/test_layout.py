@@ -170,9 +170,11 @@ def test_the_physics_is_written_once():
 
 def test_every_third_party_import_is_declared():
     """A module the package imports from outside the standard library is a declared dependency
-    (optimistix once arrived only through diffrax)."""
+    (optimistix once arrived only through diffrax), or of the optional extra ``uq`` (blackjax and
+    arviz, imported only by ``msidm calibrate --sampler nuts``)."""
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
     declared = {d.split(">")[0].split("=")[0].split("<")[0].strip().lower().replace("-", "_")
-                for d in tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]}
+                for d in project["dependencies"] + project["optional-dependencies"]["uq"]}
     imported = set()
     for path in PACKAGE.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):

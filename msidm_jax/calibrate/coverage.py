@@ -24,7 +24,27 @@ from .fit import FitResult
 from .posterior import laplace
 from .problem import Problem, Targets, data_residuals, from_values, to_values
 
-__all__ = ["synthetic_coverage", "binomial_interval"]
+__all__ = ["synthetic_coverage", "binomial_interval", "synthetic_problem", "SYNTHETIC_NAMES", "SYNTHETIC_TRUTH"]
+
+# The check's problem: the return path and the prestress, pinned by four steps (0.4, 1.6 and 4 A at
+# 40 Hz, 4 A at 80 Hz; at 40-80 Hz a cycle is cheaper to simulate than at 10 Hz), three cycles.
+SYNTHETIC_NAMES = ("coil.return_permeability", "mechanics.prestress_stiffness")
+SYNTHETIC_TRUTH = (45.0, 2.2e6)
+SYNTHETIC_CONDITIONS = ((0.4, 40.0), (1.6, 40.0), (4.0, 40.0), (4.0, 80.0))
+
+
+def synthetic_problem(sigma: float = 52e-9, steps=None, stick_slip=()) -> Problem:
+    """The synthetic check's problem on preset zhao2018: ``SYNTHETIC_NAMES`` fitted to steps at
+    ``SYNTHETIC_CONDITIONS`` with ``sigma`` each (the paper's 52 nm by default; ``steps`` the
+    measured values, 0 where not given), 3 cycles with 1 of start-up."""
+    from .._params import preset
+    from .problem import PARAMETERS, StepTarget
+
+    steps = (0.0,) * len(SYNTHETIC_CONDITIONS) if steps is None else tuple(steps)
+    t = Targets(steps=tuple(StepTarget(c, f, float(s), sigma) for (c, f), s in zip(SYNTHETIC_CONDITIONS, steps)),
+                stick_slip=tuple(stick_slip), name="synthetic")
+    return Problem(base=preset("zhao2018"), parameters=tuple(PARAMETERS[n] for n in SYNTHETIC_NAMES), targets=t,
+                   n_cycles=3, n_transient=1)
 
 
 def synthetic_coverage(problem: Problem, true_values, seeds, *, level: float = 0.9, n_draws: int = 2000,

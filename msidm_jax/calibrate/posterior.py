@@ -242,17 +242,18 @@ def check_draws(problem, post: Posterior, residuals=None) -> dict:
 CHECK_MODES = ("weights", "reject", "none")
 
 
-def apply_check(problem, post: Posterior, mode: str = "weights", log=None) -> Posterior:
+def apply_check(problem, post: Posterior, mode: str = "weights", log=None, residuals=None) -> Posterior:
     """``check_draws`` on a Laplace posterior and what it does to the draws (``mode``):
     ``weights`` keeps every draw and attaches its importance log-weight; ``reject`` also drops the
     draws that violate a one-sided stick-slip condition or whose simulation fails (the rest keep
-    their weights); ``none`` checks nothing. The check's summary goes into the diagnostics."""
+    their weights); ``none`` checks nothing. The check's summary goes into the diagnostics
+    (``residuals``: the draws' residuals when already computed, as for ``check_draws``)."""
     log = log or (lambda *a: None)
     if mode not in CHECK_MODES:
         raise ValueError(f"draw check {mode!r}: one of {', '.join(CHECK_MODES)}")
     if mode == "none":
         return post
-    chk = check_draws(problem, post)
+    chk = check_draws(problem, post, residuals)
     summary = dict(chk["summary"], mode=mode)
     log(f"msidm calibrate: {summary['draws']} Laplace draws simulated: {100 * summary['violating_fraction']:.1f} % "
         f"violate a one-sided stick-slip condition, {100 * summary['failed_fraction']:.1f} % fail; importance "
@@ -342,23 +343,35 @@ def load(path) -> Posterior:
         raise ValueError(f"posterior file {path}: {exc}") from None
 
 
-def paper_preset_laplace(name: str = "zhao2018", n_draws: int = 1000, seed: int = 0) -> Posterior:
-    """The Laplace approximation of the paper calibration at a calibrated preset's values (no fit):
-    what presets/zhao2018.posterior.json holds (``python -m msidm_jax.calibrate.posterior`` writes it)."""
+def paper_preset_problem(name: str = "zhao2018"):
+    """The paper calibration's problem on preset paper with ``name``'s amplifier mode (the one
+    ``msidm calibrate`` fitted ``name`` with)."""
     from .._params import preset, set_params
-    from .fit import result_at
-    from .problem import current_values
     from .run import paper_problem
 
-    problem = paper_problem(set_params(preset("paper"), **{"amplifier.mode": preset(name).amplifier.mode}))
+    return paper_problem(set_params(preset("paper"), **{"amplifier.mode": preset(name).amplifier.mode}))
+
+
+def paper_preset_laplace(name: str = "zhao2018", n_draws: int = 1000, seed: int = 0, draw_check: str = "weights",
+                         residuals=None) -> Posterior:
+    """The Laplace approximation of the paper calibration at a calibrated preset's values (no fit),
+    its draws checked through the engine (``apply_check``, as ``msidm calibrate`` does): what
+    presets/zhao2018.posterior.json holds (``python -m msidm_jax.calibrate.posterior`` writes it)."""
+    from .._params import preset
+    from .fit import result_at
+    from .problem import current_values
+
+    problem = paper_preset_problem(name)
     result = result_at(problem, current_values(problem, preset(name)))
     post = laplace(result, n_draws=n_draws, seed=seed)
+    post = apply_check(problem, post, draw_check, residuals=residuals)
     return dataclasses.replace(post, source=f"paper calibration at preset {name}")
 
 
 def preset_posterior(name: str) -> Posterior:
     """The posterior shipped with a calibrated preset (``zhao2018``: presets/zhao2018.posterior.json,
-    the Laplace approximation at the preset's values, written by ``msidm calibrate``'s code)."""
+    the Laplace approximation at the preset's values with the importance weights of its check,
+    written by ``msidm calibrate``'s code)."""
     path = Path(__file__).resolve().parent.parent / "presets" / f"{name}.posterior.json"
     if not path.exists():
         shipped = sorted(p.name.split(".")[0] for p in path.parent.glob("*.posterior.json"))
