@@ -8,7 +8,7 @@ Jacobian at the optimum plus the prior); ``synthetic_coverage`` counts how often
 central interval covers its true value. The measured steps enter the compiled fit as an argument,
 so one compilation serves every seed (``fit.fit`` bakes a problem's data into its program).
 Each fit starts at the true values (as ``msidm calibrate --data`` starts at its base preset's);
-a fit that does not converge is reported and counts as a miss.
+a fit that does not converge (``synthetic_coverage``) is reported and counts as a miss.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 import optimistix as optx
 
 from .fit import FitResult
-from .posterior import laplace
+from .posterior import laplace, prior_log
 from .problem import Problem, Targets, data_residuals, from_values, to_values
 
 __all__ = ["synthetic_coverage", "binomial_interval", "synthetic_problem", "SYNTHETIC_NAMES", "SYNTHETIC_TRUTH"]
@@ -48,16 +48,20 @@ def synthetic_problem(sigma: float = 52e-9, steps=None, stick_slip=()) -> Proble
 
 
 def synthetic_coverage(problem: Problem, true_values, seeds, *, level: float = 0.9, n_draws: int = 2000,
-                       max_steps: int = 60, rtol: float = 1e-3, atol: float = 1e-3, log=None) -> dict:
+                       max_steps: int = 6, rtol: float = 1e-3, atol: float = 1e-3, log=None) -> dict:
     """Fit ``len(seeds)`` synthetic data sets (the problem's step targets at ``true_values``, noise
     of each target's sigma, ``np.random.default_rng(seed)``) and count the ``level`` intervals of
     each Laplace posterior that cover the true values. Returns dict(covered (K, n) bool, lower,
     upper, values (K, n), converged (K,), steps (K,), z (K, n): (log fitted - log true) / the
-    posterior's sd, coverage (n,), k, level, clean (the noise-free steps), sigma).
+    posterior's sd, offset (K,): the largest Gauss-Newton step left to the posterior's mode, in
+    posterior sds, coverage (n,), k, level, clean (the noise-free steps), sigma).
 
-    The tolerances are ``fit``'s 1e-5 loosened to 1e-3 in u (0.2 % in a value): near the optimum
-    the engine's adaptive steps make the residuals rough at ~1e-4, and Levenberg-Marquardt then
-    takes 30-40 steps to move the values by ~0.02 %, a hundredth of the posterior's width."""
+    Near the optimum the engine's adaptive steps make the residuals rough at ~1e-4, and
+    Levenberg-Marquardt, asked for ``fit``'s 1e-5, spends 30-40 steps moving the values by ~0.02 %,
+    a hundredth of the posterior's width (measured). So each fit stops after ``max_steps`` and is
+    judged by what matters here: a fit *converged* when optimistix says so or when the Gauss-Newton
+    step from it to the Laplace posterior's mode (its precision J^T J + prior, its gradient) is
+    below 0.1 posterior sd in every value."""
     log = log or (lambda *a: None)
     if problem.targets.stick_slip or problem.targets.trajectory is not None or not problem.targets.steps:
         raise ValueError("synthetic_coverage needs a problem of step targets only")
@@ -83,7 +87,7 @@ def synthetic_coverage(problem: Problem, true_values, seeds, *, level: float = 0
     res_j = jax.jit(res)
     u_true = jnp.asarray(from_values(problem, true_values))
     clean = np.asarray(res_j(u_true, jnp.zeros(sigma.size)))[:sigma.size] * sigma
-    out = dict(covered=[], lower=[], upper=[], values=[], converged=[], steps=[], z=[])
+    out = dict(covered=[], lower=[], upper=[], values=[], converged=[], steps=[], z=[], offset=[])
     for k, seed in enumerate(seeds):
         meas = clean + sigma * np.random.default_rng(seed).standard_normal(sigma.size)
         u, ok, nsteps = solve(u_true, jnp.asarray(meas / sigma))
@@ -97,13 +101,17 @@ def synthetic_coverage(problem: Problem, true_values, seeds, *, level: float = 0
         jac = np.asarray(jac_log(jnp.log(jnp.asarray(values))))
         ident = dict(jacobian=jac, singular_values=np.linalg.svd(jac, compute_uv=False))
         post = laplace(result, ident, n_draws=n_draws, seed=seed)
+        m0, s0 = prior_log(post.lo, post.hi)
+        gradient = jac.T @ data + (post.mean_log - m0) / s0 ** 2   # of -log posterior, in log-values
+        offset = float(np.max(np.abs(post.cov_log @ gradient) / post.sd_log()))
+        ok = bool(ok) or offset < 0.1
         lo, hi = post.interval(level)
-        covered = (lo <= true_values) & (true_values <= hi) & bool(ok)
+        covered = (lo <= true_values) & (true_values <= hi) & ok
         z = (np.log(values) - np.log(true_values)) / post.sd_log()
-        for key, v in zip(("covered", "lower", "upper", "values", "converged", "steps", "z"),
-                          (covered, lo, hi, values, bool(ok), int(nsteps), z)):
+        for key, v in zip(("covered", "lower", "upper", "values", "converged", "steps", "z", "offset"),
+                          (covered, lo, hi, values, ok, int(nsteps), z, offset)):
             out[key].append(v)
-        log(f"  seed {seed}: {int(nsteps)} steps, covered {covered.astype(int).tolist()}")
+        log(f"  seed {seed}: {int(nsteps)} steps, {offset:.3f} sd from the mode, covered {covered.astype(int).tolist()}")
     out = {key: np.asarray(v) for key, v in out.items()}
     out.update(coverage=out["covered"].mean(axis=0), k=len(seeds), level=level, clean=clean, sigma=sigma,
                names=problem.names, true_values=true_values)

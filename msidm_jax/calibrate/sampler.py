@@ -165,6 +165,9 @@ def nuts(problem, laplace_post: Posterior, *, chains: int = 4, draws: int = 200,
                          "warmup >= 0")
     if tuple(laplace_post.names) != tuple(problem.names):
         raise ValueError(f"the Laplace posterior's parameters {laplace_post.names} are not the problem's {problem.names}")
+    if problem.base.material.coupling == "magnetoelastic":
+        (log or print)("msidm calibrate: warning: with material.coupling = magnetoelastic the engine's forward-mode "
+                       "gradient is not reliable at high current (docs/model.md, Known limitations); NUTS follows it")
     lo, hi = np.asarray(laplace_post.lo, float), np.asarray(laplace_post.hi, float)
     a, b = np.log(lo), np.log(hi)
     n = lo.size
