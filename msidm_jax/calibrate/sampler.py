@@ -91,12 +91,14 @@ def diagnose(draws_log, names):
     return out
 
 
-def run_chains(logdensity, z_starts, *, draws: int, warmup: int, seed: int = 0, max_doublings: int = 7, log=None):
+def run_chains(logdensity, z_starts, *, draws: int, warmup: int, seed: int = 0, max_doublings: int = 7, log=None,
+               on_chain=None):
     """NUTS chains (blackjax) on ``logdensity`` (jax-differentiable, of z (n,)) with a unit mass
     matrix, one chain per row of ``z_starts`` (chains, n), one after another; each adapts its step
     size by dual averaging over ``warmup`` steps, then keeps it for its ``draws``. Returns
     (z (chains, draws, n), dict of per-chain step sizes and per-draw divergences, acceptance and
-    leapfrog steps, warm-up divergences, gradient evaluations, seconds)."""
+    leapfrog steps, warm-up divergences, gradient evaluations, seconds). ``on_chain(c, z, info)`` is
+    called after each chain (a long run that is stopped keeps the chains it finished)."""
     require_uq()
     import blackjax
 
@@ -149,16 +151,19 @@ def run_chains(logdensity, z_starts, *, draws: int, warmup: int, seed: int = 0, 
                     f"{k + 1 if k < warmup else k - warmup + 1}, {g} gradients, {el:.0f} s "
                     f"({el / g:.2f} s per gradient, about {el / done * (total - done):.0f} s left)")
         info["step_size"][c] = step_size
-    info["seconds"] = time.perf_counter() - t0
+        info["seconds"] = time.perf_counter() - t0
+        if on_chain is not None:
+            on_chain(c, z[:c + 1], info)
     return z, info
 
 
 def nuts(problem, laplace_post: Posterior, *, chains: int = 4, draws: int = 200, warmup: int = 100, seed: int = 0,
-         max_doublings: int = 7, log=None) -> Posterior:
+         max_doublings: int = 7, log=None, on_chain=None) -> Posterior:
     """``chains`` NUTS chains of ``draws`` draws each after ``warmup`` step-size adaptation steps,
     warm-started from ``laplace_post`` (``posterior.laplace`` of the same problem); returns the
     draws (chain after chain) as a ``Posterior`` with method "nuts", its mean and covariance in
-    log-values those of the draws, and the diagnostics."""
+    log-values those of the draws, and the diagnostics. ``on_chain(c, z, info)``: ``run_chains``'s,
+    z in the whitened coordinates."""
     require_uq()
     if chains < 1 or draws < 1 or warmup < 0:
         raise ValueError(f"chains = {chains}, draws = {draws}, warmup = {warmup}: need chains >= 1, draws >= 1, "
@@ -187,7 +192,8 @@ def nuts(problem, laplace_post: Posterior, *, chains: int = 4, draws: int = 200,
     rng = np.random.default_rng(seed)
     starts = laplace_post.draws[rng.choice(laplace_post.n_draws, chains, replace=laplace_post.n_draws < chains)]
     z0 = np.linalg.solve(chol, (to_u(np.log(starts)) - u_hat).T).T
-    z, info = run_chains(logdensity, z0, draws=draws, warmup=warmup, seed=seed, max_doublings=max_doublings, log=log)
+    z, info = run_chains(logdensity, z0, draws=draws, warmup=warmup, seed=seed, max_doublings=max_doublings, log=log,
+                         on_chain=on_chain)
     theta = a + (b - a) / (1 + np.exp(-(u_hat + z @ chol.T)))  # (chains, draws, n)
     diag = diagnose(theta, problem.names) if chains > 1 else dict(rhat={}, ess_bulk={}, ess_tail={})
     grads = info["gradient_evaluations"]

@@ -45,9 +45,9 @@ def add_parser(sub):
     c.add_argument("--warmup", type=non_negative_int, default=100, metavar="N",
                    help="NUTS step-size adaptation steps per chain before its draws (default 100)")
     c.add_argument("--draw-check", choices=("weights", "reject", "none"), default="weights",
-                   help="the Laplace draws simulated through the engine: weights keeps them with importance weights "
-                        "(exact over Laplace density), reject also drops those that break a one-sided stick-slip "
-                        "condition, none skips the check (default weights)")
+                   help="with --sampler laplace, its draws simulated through the engine: weights keeps them with "
+                        "importance weights (exact over Laplace density), reject also drops those that break a "
+                        "one-sided stick-slip condition, none skips the check (default weights)")
     c.add_argument("--out", default="calibration", metavar="DIR", help="output folder (default ./calibration)")
     c.set_defaults(func=cmd_calibrate)
     return c
