@@ -12,10 +12,17 @@ prior's +-2 sigma (docs/calibration.md, "Posterior"). Draws outside a range are 
 prior is truncated to the box the fit searches). Directions the data do not see keep the
 prior's width; the ones they pin shrink to the data's sigma.
 
-``Posterior`` holds the draws as parameter values with their names; ``save`` / ``load`` write and
-read a JSON file (``msidm calibrate`` writes ``posterior.json`` beside ``preset.toml``) and
-``posterior_designs`` sets a design's fitted values to each draw (a batch of designs for the
-batch engine, one lane per draw).
+The normal knows the data only through J at the optimum, where the one-sided stick-slip
+conditions are flat; ``check_draws`` simulates every draw (``draw_residuals``: all draws'
+conditions as lanes of one batch-engine run) and reports the draws that violate one, with
+importance log-weights (exact log-posterior minus the normal's log-density) and their effective
+sample size; ``apply_check`` attaches the weights or rejects the violating draws (``msidm
+calibrate --draw-check``). NUTS on the exact posterior: ``calibrate.sampler``.
+
+``Posterior`` holds the draws as parameter values with their names (and, for checked Laplace
+draws, their log-weights); ``save`` / ``load`` write and read a JSON file (``msidm calibrate``
+writes ``posterior.json`` beside ``preset.toml``) and ``posterior_designs`` sets a design's fitted
+values to each draw (a batch of designs for the batch engine, one lane per draw).
 """
 
 from __future__ import annotations
