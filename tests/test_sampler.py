@@ -43,15 +43,16 @@ def test_nuts_chains_recover_a_correlated_normal():
     prec = jnp.asarray(np.linalg.inv(cov))
     mean = jnp.array([1.0, -2.0])
     logdensity = sampler.forward_mode(lambda z: -0.5 * (z - mean) @ prec @ (z - mean))
-    z, info = sampler.run_chains(logdensity, np.zeros((4, 2)), draws=120, warmup=40, seed=1)
-    assert z.shape == (4, 120, 2)
+    z, info = sampler.run_chains(logdensity, np.zeros((4, 2)), draws=200, warmup=60, seed=1)
+    assert z.shape == (4, 200, 2)
     flat = z.reshape(-1, 2)
     d = sampler.diagnose(z, ("a", "b"))
     ess = min(d["ess_bulk"].values())
-    assert max(d["rhat"].values()) < 1.05 and ess > 150  # of 480 draws
+    assert max(d["rhat"].values()) < 1.05 and ess > 150  # of 800 draws
     assert info["divergent"].sum() == 0
     np.testing.assert_allclose(flat.mean(axis=0), np.asarray(mean), atol=5 * np.sqrt(np.diag(cov) / ess).max())
-    np.testing.assert_allclose(np.cov(flat.T), cov, rtol=0.25, atol=0.1)
+    # each (co)variance within 4 of its Monte-Carlo sds, sqrt(2 / ESS) relative to the scale
+    np.testing.assert_allclose(np.cov(flat.T), cov, atol=4 * np.sqrt(2 / ess) * np.max(np.diag(cov)))
 
 
 def _linear_case(shift=0.0, n_draws=4000):
@@ -124,7 +125,7 @@ def test_draw_residuals_as_lanes_are_each_draws_own():
     np.testing.assert_allclose(lanes, each, rtol=1e-6, atol=0.02)
 
 
-@pytest.mark.slow  # minutes: the engine's forward-mode gradient compiled inside NUTS's trajectories, ~250 gradients
+@pytest.mark.slow  # minutes: the engine's forward-mode gradient compiled inside NUTS's trajectories, ~600 gradients
 def test_nuts_through_the_simulator_agrees_with_the_laplace_normal():
     """Two values pinned by four steps: the exact posterior is near-normal, so NUTS (through the
     engine's jacfwd) and the Laplace approximation agree; the chains mix without divergences."""
@@ -137,12 +138,12 @@ def test_nuts_through_the_simulator_agrees_with_the_laplace_normal():
     jac = np.asarray(jax.jit(jax.jacfwd(lambda lv: cp.data_residuals(problem, jnp.exp(lv))[0]))(jnp.log(TRUE)))
     lap = posterior.laplace(result, dict(jacobian=jac, singular_values=np.linalg.svd(jac, compute_uv=False)),
                             n_draws=200)
-    post = sampler.nuts(problem, lap, chains=2, draws=25, warmup=10, seed=0)
+    post = sampler.nuts(problem, lap, chains=2, draws=40, warmup=20, seed=0)
     d = post.diagnostics
-    assert post.method == "nuts" and post.n_draws == 50
-    assert d["divergences"] == 0 and d["max_rhat"] < 1.1 and d["min_ess_bulk"] > 15
+    assert post.method == "nuts" and post.n_draws == 80
+    assert d["divergences"] == 0 and d["max_rhat"] < 1.1 and d["min_ess_bulk"] > 20
     np.testing.assert_allclose(np.sqrt(np.diag(post.cov_log)), lap.sd_log(), rtol=0.35)
-    np.testing.assert_allclose(post.mean_log, lap.mean_log, atol=4 * lap.sd_log().max() / np.sqrt(15))
+    np.testing.assert_allclose(post.mean_log, lap.mean_log, atol=3 * lap.sd_log().max() / np.sqrt(20))
 
 
 @pytest.mark.parametrize("argv, words", [
