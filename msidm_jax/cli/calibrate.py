@@ -39,7 +39,8 @@ def add_parser(sub):
     c.add_argument("--sampler", choices=("laplace", "nuts"), default="laplace",
                    help="laplace: the Laplace approximation at the optimum (data Jacobian plus prior, cheap); nuts: "
                         "NUTS on the exact posterior through the simulator's gradients, warm-started from it (needs "
-                        "pip install 'msidm_jax[uq]'; hours on the paper problem: docs/calibration.md) (default laplace)")
+                        "pip install 'msidm_jax[uq]'; ~2 s of CPU per gradient on the paper problem, days at the "
+                        "defaults: docs/calibration.md) (default laplace)")
     c.add_argument("--chains", type=int_at_least(2), default=4, metavar="N",
                    help="NUTS chains, at least 2 (R-hat compares them) (default 4)")
     c.add_argument("--warmup", type=non_negative_int, default=100, metavar="N",
