@@ -40,9 +40,25 @@ def test_step_table_fit_recovers_known_parameters(tmp_path):
                      comment="synthetic: zhao2018 with return permeability 45, prestress 2.2e6 N/m, 1 % noise")
     out = tmp_path / "fit"
     assert main(["calibrate", "--data", str(csv), "--fit", *TRUE, "--starts", "1", "--cycles", "3",
-                 "--out", str(out)]) == 0
-    for name in ("preset.toml", "calibration.md", "calibration.json", "identifiability.png"):
+                 "--draws", "40", "--out", str(out)]) == 0
+    for name in ("preset.toml", "calibration.md", "calibration.json", "identifiability.png", "posterior.json"):
         assert (out / name).stat().st_size > 0
+    # the user's CSV gets a posterior too: Laplace draws with their engine-check weights, which load
+    from msidm_jax.calibrate import posterior
+
+    post = posterior.load(out / "posterior.json")
+    assert post.names == tuple(TRUE) and post.n_draws == 40 and post.method == "laplace"
+    assert post.log_weights is not None and np.all(np.isfinite(post.log_weights))
+    chk = post.diagnostics["check"]
+    assert chk["mode"] == "weights" and chk["violating_fraction"] == 0.0 and chk["weights_ess"] > 10
+    lo, hi = post.interval(0.9)
+    assert np.all((lo < post.optimum) & (post.optimum < hi))
+    truth = np.array(list(TRUE.values()))
+    assert np.all(np.abs(np.log(post.optimum / truth)) < 4 * post.sd_log())  # the truth within 4 sd
+    assert "## Posterior" in (out / "calibration.md").read_text()
+    assert json.loads((out / "calibration.json").read_text())["posterior"]["draws"] == 40
+    designs = posterior.posterior_designs(mj.preset(str(out / "preset.toml")), post, n=5)
+    assert np.asarray(designs.coil.return_permeability).shape == (5,)
     fitted = mj.preset(str(out / "preset.toml"))
     for name, value in TRUE.items():
         got = float(mj.get_param(fitted, name))

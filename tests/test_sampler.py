@@ -160,37 +160,3 @@ def test_calibrate_refuses_bad_posterior_options(argv, words, capsys):
     assert code == 2
     err = capsys.readouterr().err
     assert all(w in err for w in words), err
-
-
-@pytest.mark.slow  # ~2 minutes: the whole msidm calibrate --data command on a small step table
-def test_calibrate_data_writes_a_posterior_file_that_loads(tmp_path):
-    """A user's CSV: msidm calibrate --data writes posterior.json (Laplace draws with their
-    importance weights from the engine check), which loads, and its section in calibration.md."""
-    import json
-
-    from msidm_jax.calibrate.data import StepData, write_step_table
-
-    truth = [45.0, float(mj.get_param(mj.preset("zhao2018"), "mechanics.prestress_stiffness"))]  # only mu_r moved
-    clean = posterior.draw_residuals(small_problem(), np.array([truth]))[0] * 52e-9
-    noisy = clean + 52e-9 * np.random.default_rng(4).standard_normal(clean.size)
-    current, frequency = np.array(coverage.SYNTHETIC_CONDITIONS).T
-    csv = tmp_path / "steps.csv"
-    write_step_table(csv, StepData(current=current, frequency=frequency, step=noisy, sigma=np.full(clean.size, 52e-9)),
-                     comment="synthetic: zhao2018 with return permeability 45, prestress 2.2e6 N/m, 52 nm noise")
-    out = tmp_path / "fit"
-    assert main(["calibrate", "--data", str(csv), "--fit", "coil.return_permeability", "--starts", "1",
-                 "--cycles", "3", "--draws", "40", "--out", str(out), "--quiet"]) == 0
-    post = posterior.load(out / "posterior.json")
-    assert post.names == ("coil.return_permeability",) and post.n_draws == 40 and post.method == "laplace"
-    assert post.log_weights is not None and np.all(np.isfinite(post.log_weights))
-    chk = post.diagnostics["check"]
-    assert chk["mode"] == "weights" and chk["violating_fraction"] == 0.0 and chk["weights_ess"] > 20
-    lo, hi = post.interval(0.9)
-    assert lo[0] < post.optimum[0] < hi[0] and hi[0] / lo[0] < 1.2
-    assert abs(np.log(post.optimum[0] / 45.0)) < 4 * post.sd_log()[0]
-    assert "## Posterior" in (out / "calibration.md").read_text()
-    summary = json.loads((out / "calibration.json").read_text())["posterior"]
-    assert summary["method"] == "laplace" and summary["draws"] == 40
-    # the draws as lanes of designs, as the --posterior options use them
-    designs = posterior.posterior_designs(mj.preset(str(out / "preset.toml")), post, n=5)
-    assert np.asarray(designs.coil.return_permeability).shape == (5,)

@@ -284,9 +284,13 @@ def _sweep_cmd(cfg, out, *extra):
 
 
 # The CLI in a subprocess whose chunk store sleeps a second after saving each chunk: a test-only hook
-# (the production code has none) that widens the window in which the test kills the run.
+# (the production code has none) that widens the window in which the test kills the run, with Ctrl-C's
+# default handler (below).
 SLOW_CHUNKS = """
-import sys, time
+import signal, sys, time
+# Ctrl-C as in a terminal, whatever this process inherited: a child of a process that ignores SIGINT
+# (as a pytest-xdist worker may) starts with SIGINT ignored, and Python then installs no handler
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from msidm_jax.sweep import store
 _save = store.ChunkStore.save
 def save(self, i, result):
