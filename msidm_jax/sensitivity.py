@@ -585,7 +585,7 @@ def posterior_sensitivity(design, post, n: int, *, drive_points=DRIVE_POINTS, st
     theta = np.asarray(post.mean_log, dtype=float) + z @ w.T
     draws = np.exp(theta)
     m = draws.shape[0]
-    base = posterior_designs(design, dataclasses.replace(post, draws=draws))          # (m,) lanes
+    base = posterior_designs(design, dataclasses.replace(post, draws=draws, log_weights=None))  # (m,) lanes
     n_dp = len(drive_points)
     tiled = jax.tree.map(lambda a: jnp.tile(jnp.asarray(a, dtype=float), n_dp), base)  # drive point major
     tiled = set_params(tiled, **{"drive.current_max": jnp.repeat(jnp.array([i for i, _ in drive_points]), m),

@@ -167,7 +167,7 @@ def identical_posterior(design, n=4):
         else:
             vals.append(float(get_param(design, name)))
     vals = np.array(vals)
-    return dataclasses.replace(post, optimum=vals, draws=np.tile(vals, (n, 1)))
+    return dataclasses.replace(post, optimum=vals, draws=np.tile(vals, (n, 1)), log_weights=None)
 
 
 @pytest.mark.parametrize("statistic", ["quantile", "mean_std"])

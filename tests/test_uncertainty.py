@@ -45,7 +45,7 @@ def test_resolve_posterior_names_what_it_accepts(tmp_path):
 def identical(n):
     """A posterior whose n draws are all the optimum (the preset's own values)."""
     post = preset_posterior("zhao2018")
-    return dataclasses.replace(post, draws=np.repeat(post.optimum[None], n, 0))
+    return dataclasses.replace(post, draws=np.repeat(post.optimum[None], n, 0), log_weights=None)
 
 
 def test_identical_draws_give_a_zero_width_band_equal_to_the_single_run():
