@@ -87,7 +87,7 @@ def test_trajectory_fit_recovers_the_return_permeability(tmp_path):
     csv = tmp_path / "trajectory.csv"
     write_trajectory(csv, TrajectoryData(time=t, displacement=x, current=1.0, frequency=10.0))
     out = tmp_path / "fit"
-    assert main(["calibrate", "--data", str(csv), "--fit", "coil.return_permeability", "--starts", "1",
+    assert main(["calibrate", "--data", str(csv), "--fit", "coil.return_permeability", "--starts", "1", "--draws", "40",
                  "--out", str(out)]) == 0
     got = float(mj.get_param(mj.preset(str(out / "preset.toml")), "coil.return_permeability"))
     assert abs(got / 45.0 - 1) < 0.05, got

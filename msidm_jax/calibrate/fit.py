@@ -15,6 +15,7 @@ import dataclasses
 import functools
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,8 +23,36 @@ import optimistix as optx
 
 from .problem import Problem, current_values, data_residuals, from_values, residuals, stick_margin, to_values
 
-__all__ = ["FitResult", "fit", "result_at", "identifiability", "engine_run", "frequency_scan", "current_scan",
+__all__ = ["FitResult", "NoiseFloorLevenbergMarquardt", "MAX_REJECTIONS", "fit", "result_at", "identifiability", "engine_run", "frequency_scan", "current_scan",
            "max_working_frequency", "staircase_frequency", "SPEED_COLLAPSE"]
+
+
+# Consecutive rejected Levenberg-Marquardt steps that mean the noise floor (docs/calibration.md, "Stopping").
+MAX_REJECTIONS = 6
+
+
+class NoiseFloorLevenbergMarquardt(optx.LevenbergMarquardt):
+    """optimistix's Levenberg-Marquardt that also stops at the residuals' noise floor.
+
+    The engine's steps are piecewise smooth in the parameters: a stick or slip event that moves
+    by one integrator step moves a residual by a few nanometres (0.05 sigma of a 1 % step), so
+    near the optimum the cost jitters by ~0.005 for parameter changes of 1e-6. There the Cauchy
+    test (every residual's change below atol + rtol |r|) can only pass once the trust region has
+    shrunk to nothing: on a 2-parameter step table the cost reached its floor in 5 steps and the
+    solver ran 34 more, rejected one after another. This solver stops, successfully, after
+    ``max_rejections`` proposed steps in a row failed to lower the cost: the trust region has then
+    shrunk 4^6 = 4096-fold, which a smooth cost does not need away from its optimum.
+    """
+
+    max_rejections: int = eqx.field(static=True)
+
+    def __init__(self, rtol: float, atol: float, max_rejections: int = MAX_REJECTIONS):
+        super().__init__(rtol=rtol, atol=atol)
+        self.max_rejections = int(max_rejections)
+
+    def terminate(self, fn, y, args, options, state, tags):
+        done, result = super().terminate(fn, y, args, options, state, tags)
+        return done | (state.num_steps_since_acceptance >= self.max_rejections), result
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +78,7 @@ def fit(problem: Problem, *, starts: int = 4, seed: int = 0, max_steps: int = 60
     or the base design's values where ``problem.start_from_base``; the others random points of
     the box (seeded). ``on_start(k, starts_so_far)`` is called after each start."""
     log = log or (lambda *a: None)
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    solver = NoiseFloorLevenbergMarquardt(rtol=rtol, atol=atol)
 
     def solve(u0):
         sol = optx.least_squares(residuals, solver, u0, args=problem, max_steps=max_steps, throw=False)
