@@ -157,3 +157,27 @@ def test_max_working_frequency_interpolates_the_margin_crossing():
     assert max_working_frequency(dict(scan, status=np.zeros(4, int))) == 200.0               # a lower bound
     assert np.isnan(max_working_frequency(dict(scan, status=np.array([4, 4, 4, 4]))))
     assert max_working_frequency(dict(scan, status=np.array([0, 0, 2, 4]), margin=np.array([-2, -1, np.nan, 2]))) == 50.0
+
+
+def test_levenberg_marquardt_stops_at_the_noise_floor():
+    """A cost with jitter below the data's sigma (as the engine's stick and slip events give): the
+    plain solver shrinks its trust region until the parameters freeze; the fit's solver stops after
+    6 rejected steps in a row, at the same optimum, successfully."""
+    import optimistix as optx
+
+    from msidm_jax.calibrate.fit import MAX_REJECTIONS, NoiseFloorLevenbergMarquardt
+
+    def res(y, _):  # optimum y = (1, -2); a jitter of 0.01 sigma on a 1e-6 scale in y, no slope
+        jitter = 0.01 * jnp.sin(3e6 * jax.lax.stop_gradient(y))
+        return jnp.stack([y[0] - 1.0, 3.0 * (y[1] + 2.0), 0.5 * (y[0] - y[1] - 3.0)]) + jitter[0] + jitter[1]
+
+    def run(solver):
+        sol = optx.least_squares(res, solver, jnp.array([3.0, 1.0]), max_steps=200, throw=False)
+        return np.asarray(sol.value), int(sol.stats["num_steps"]), sol.result == optx.RESULTS.successful
+
+    y_plain, n_plain, _ = run(optx.LevenbergMarquardt(rtol=1e-5, atol=1e-5))
+    y, n, ok = run(NoiseFloorLevenbergMarquardt(rtol=1e-5, atol=1e-5))
+    assert bool(ok) and n < n_plain and n <= 20, (n, n_plain)
+    np.testing.assert_allclose(y, [1.0, -2.0], atol=0.02)
+    np.testing.assert_allclose(y, y_plain, atol=0.02)
+    assert MAX_REJECTIONS == 6
