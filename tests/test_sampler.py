@@ -138,12 +138,12 @@ def test_nuts_through_the_simulator_agrees_with_the_laplace_normal():
     jac = np.asarray(jax.jit(jax.jacfwd(lambda lv: cp.data_residuals(problem, jnp.exp(lv))[0]))(jnp.log(TRUE)))
     lap = posterior.laplace(result, dict(jacobian=jac, singular_values=np.linalg.svd(jac, compute_uv=False)),
                             n_draws=200)
-    post = sampler.nuts(problem, lap, chains=2, draws=40, warmup=20, seed=0)
+    post = sampler.nuts(problem, lap, chains=2, draws=25, warmup=15, seed=0)
     d = post.diagnostics
-    assert post.method == "nuts" and post.n_draws == 80
+    assert post.method == "nuts" and post.n_draws == 50
     assert d["divergences"] == 0 and d["max_rhat"] < 1.1 and d["min_ess_bulk"] > 20
     np.testing.assert_allclose(np.sqrt(np.diag(post.cov_log)), lap.sd_log(), rtol=0.35)
-    np.testing.assert_allclose(post.mean_log, lap.mean_log, atol=3 * lap.sd_log().max() / np.sqrt(20))
+    np.testing.assert_allclose(post.mean_log, lap.mean_log, atol=3 * lap.sd_log().max() / np.sqrt(d["min_ess_bulk"]))
 
 
 @pytest.mark.parametrize("argv, words", [
