@@ -137,7 +137,7 @@ def reproduce(out_dir="reproduce", *, preset="zhao2018", quick=False, progress=N
     if post is not None and not 0 <= n_draws <= post.n_draws:
         raise ValueError(f"draws = {n_draws} is outside the allowed range [0, {post.n_draws}] "
                          f"(the posterior holds {post.n_draws} draws)")
-    post = None if post is None or n_draws == 0 else post.subset(n_draws, seed)
+    post = None if post is None or n_draws == 0 else post.predictive(n_draws, seed)
     t_start = time.perf_counter()
     stages = ["trajectories", "step vs current", "frequency response", "identifiability"]
     stages += ["trajectory bands"] if post is not None else []
@@ -332,6 +332,7 @@ def _posterior_report(pred, post, bands, traj_bands) -> dict:
 
     return dict(
         source=post.source, method=post.method, parameters=list(post.names), draws=pred.n_draws,
+        resampled=dict(pred.resampled),
         lanes=pred.lanes, draw_lanes=pred.n_draws * pred.n_conditions, nominal_lanes=pred.lanes - pred.n_draws * pred.n_conditions,
         conditions=dict(current_A=bands["currents"].tolist(), frequency_Hz=bands["frequencies"].tolist()),
         n_cycles=pred.n_cycles, n_transient=pred.n_transient, compile_seconds=pred.compile_seconds,
@@ -503,10 +504,7 @@ def _posterior_section(post) -> list:
              "ranges); a fitted number's spread is the fit's own tolerance together with the directions the data do "
              "not see, not a prediction (docs/calibration.md, \"What the bands mean\"). "
              f"{_pct(post['fractions']['steps_within_2sigma'])} meet both fitted 10 Hz steps within 2 σ "
-             "(104 nm): the draws of a Laplace approximation cover the directions the data do not see over their "
-             "whole prior, where the model is no longer linear in them, so many draws break the data the fit met "
-             "and the bands are wider than the data alone allow (read them as generous until a sampler of the "
-             "exact posterior replaces the approximation).", "",
+             "(104 nm). " + _resampling_text(post.get("resampled") or {}), "",
              "| frequency (4 A) | step | speed | staircase index | draws without stick-slip |",
              "|---:|---:|---:|---:|---:|"]
 
@@ -517,6 +515,19 @@ def _posterior_section(post) -> list:
         lines.append(f"| {f:.1f} Hz | {_band(at(fr['step_m'], k), 'm')} | {_speed_band(at(fr['speed_m_s'], k))} | "
                      f"{_band(at(fr['staircase_index'], k), '1')} | {100 * fr['no_stick_slip_fraction'][k]:.0f} % |")
     return lines
+
+
+def _resampling_text(r) -> str:
+    """What the draws are: Laplace draws resampled by their importance weights, or taken as they are."""
+    if r:
+        return (f"The draws are {r['draws']} resampled, in proportion to their importance weights (the exact "
+                f"posterior over the Laplace normal, from the engine check of the posterior's {r['of']} draws), "
+                f"from the posterior's draws: {r['distinct']} distinct, the weights' effective sample size "
+                f"{r['weights_ess']:.1f}. The bands are then the engine-corrected posterior's, up to a Monte-Carlo "
+                "error that so few effective draws make large: read the 5 % and 95 % ends as rough.")
+    return ("The draws are the posterior's as they are (no importance weights): a Laplace approximation's cover the "
+            "directions the data do not see over their whole prior, where the model is no longer linear in them, "
+            "so many break the data the fit met and the bands are wider than the data alone allow.")
 
 
 def _speed_band(s):

@@ -118,6 +118,7 @@ class Prediction:
     source: str = ""        # the posterior's description
     nominal: dict = dataclasses.field(default_factory=dict)   # metric -> (C0,): the design itself (no draw)
     nominal_conditions: dict = dataclasses.field(default_factory=dict)  # dotted name -> (C0,) of those lanes
+    resampled: dict = dataclasses.field(default_factory=dict)  # importance resampling (weights_ess, distinct, of), or {}
 
     @property
     def n_draws(self) -> int:
@@ -153,7 +154,7 @@ class Prediction:
                     condition={k: float(v[condition]) for k, v in self.conditions.items()},
                     posterior=self.source, parameters=list(self.names), n_cycles=self.n_cycles,
                     n_transient=self.n_transient, compile_seconds=self.compile_seconds, seconds=self.seconds,
-                    fractions=frac, metrics=metrics)
+                    fractions=frac, metrics=metrics, resampled=dict(self.resampled))
 
 
 _PROGRAMS: dict = {}  # compiled engine programs of this process, by static options and lane shapes
@@ -209,18 +210,24 @@ def _at(design, conditions, n):
 
 
 def predict(design, post, *, conditions=None, nominal=None, n_draws=None, seed=0, n_cycles=8, n_transient=3,
-            settings=None, mesh=None) -> Prediction:
+            settings=None, mesh=None, weighted=True) -> Prediction:
     """``design`` under the draws of ``post`` (a ``Posterior``, a posterior file or a preset name:
     ``resolve_posterior``), at each condition (``conditions``: dotted name -> (C,) values; None:
     the design's own drive), as lanes of one compiled batch-engine run (``simulate_batch``, C x S
     lanes; ``mesh``: shard them over devices, ``lane_mesh``). ``n_draws``: that many of the draws
-    (``Posterior.subset``, seeded), default all. ``nominal``: also run the design itself (its own
+    (``Posterior.subset``, seeded), default all; ``weighted`` (default): a posterior with
+    importance weights (the engine check of Laplace draws) gives that many draws resampled in
+    proportion to them instead (``Posterior.predictive``), so the bands are the corrected
+    posterior's, resting on about ``weights_ess`` distinct draws (``Prediction.resampled``); False:
+    the draws as they are, unweighted. ``nominal``: also run the design itself (its own
     fitted values, no draw) in the same compiled run, at ``conditions`` (True) or at conditions of
     its own (a dict like ``conditions``): ``Prediction.nominal``."""
     post = resolve_posterior(post)
-    if n_draws is not None:
-        if int(n_draws) < 1:
-            raise ValueError(f"n_draws = {n_draws}: at least 1 draw")
+    if n_draws is not None and int(n_draws) < 1:
+        raise ValueError(f"n_draws = {n_draws}: at least 1 draw")
+    if weighted:
+        post = post.predictive(None if n_draws is None else int(n_draws), seed)
+    elif n_draws is not None:
         post = post.subset(int(n_draws), seed)
     if n_cycles <= n_transient:
         raise ValueError(f"n_cycles = {n_cycles} must exceed n_transient = {n_transient}")
@@ -250,4 +257,5 @@ def predict(design, post, *, conditions=None, nominal=None, n_draws=None, seed=0
         per[m] = a[n_nom:].reshape(n_cond, s).T
     return Prediction(names=tuple(post.names), draws=np.asarray(post.draws), conditions=conditions, per_draw=per,
                       n_cycles=int(n_cycles), n_transient=int(n_transient), compile_seconds=t_compile, seconds=t_run,
-                      source=post.source, nominal=nom if n_nom else {}, nominal_conditions=nominal_conditions)
+                      source=post.source, nominal=nom if n_nom else {}, nominal_conditions=nominal_conditions,
+                      resampled=dict(post.diagnostics.get("resampled", {})) if weighted else {})

@@ -22,41 +22,18 @@ from msidm_jax import objectives as ob
 from msidm_jax import optimize as op
 from msidm_jax._friction import critical_damping
 from msidm_jax._params import get_param
-from msidm_jax.calibrate.posterior import Posterior, preset_posterior
+from msidm_jax.calibrate.posterior import preset_posterior
 from msidm_jax.optimize import problem as pm
 from msidm_jax.optimize import robust as rb
 from msidm_jax.optimize import run as rn
 
-POINT = """
-[problem]
-name = "tiny"
-description = "maximize the step at 4 A over two variables"
-[baseline]
-preset = "zhao2018"
-[variables]
-"coil.turns" = [400.0, 2000.0]
-"mechanics.counter_mass" = [0.1, 0.8]
-[limits]
-validity = false
-[[objective]]
-metric = "step"
-current = 4.0
-goal = "maximize"
-[[constraint]]
-metric = "step"
-current = 0.4
-min = 5e-7
-[fidelity]
-n_cycles = 2
-[verify]
-n_cycles = 3
-n_transient = 1
-rtol = 1e-10
-[optimizer]
-steps = 2
-starts = 2
-learning_rate = 0.3
-"""
+from test_optimize import TINY
+
+# test_optimize's two-variable problem on the zhao2018 preset, with a constraint, two Adam steps
+POINT = (TINY.replace("[variables]", '[baseline]\npreset = "zhao2018"\n[variables]')
+         .replace("[fidelity]", '[limits]\nvalidity = false\n[[constraint]]\nmetric = "step"\ncurrent = 0.4\n'
+                                'min = 5e-7\n[fidelity]')
+         .replace("steps = 3", "steps = 2"))
 ROBUST = POINT + """
 [posterior]
 source = "zhao2018"
@@ -227,7 +204,7 @@ def test_the_draws_leave_out_what_the_design_sets():
                      "amplifier.bandwidth", "amplifier.voltage_limit")
     assert draws.shape == (p.robust.draws, 5) and np.all(draws > 0)
     post = p.posterior.post
-    sub = post.subset(p.robust.draws, p.robust.seed)
+    sub = post.predictive(p.robust.draws, p.robust.seed)  # resampled by the importance weights
     col = {n: j for j, n in enumerate(post.names)}
     r = sub.draws[:, col["friction.bristle_damping_ratio"]] / post.optimum[col["friction.bristle_damping_ratio"]]
     s = np.sqrt(sub.draws[:, col["friction.bristle_stiffness"]] / post.optimum[col["friction.bristle_stiffness"]])

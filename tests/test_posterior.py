@@ -1,6 +1,7 @@
 """The calibration's posterior (calibrate.posterior): the Laplace algebra, the truncation to the
 ranges, the file round trip, and the shipped zhao2018 posterior as lanes of designs."""
 
+import dataclasses
 import types
 
 import numpy as np
@@ -76,3 +77,21 @@ def test_shipped_zhao2018_posterior_as_lanes():
     np.testing.assert_allclose(c, ratio * 2 * np.sqrt(k * float(base.mechanics.slider_mass)), rtol=1e-12)
     # what is not fitted stays the design's
     np.testing.assert_allclose(np.asarray(d.drive.frequency), float(base.drive.frequency))
+
+
+def test_weighted_draws_are_resampled_for_prediction():
+    """A posterior with importance weights gives predictions draws resampled in proportion to them
+    (every quantile downstream is then the corrected posterior's); one without gives its subset."""
+    post = posterior.preset_posterior("zhao2018")
+    lw = np.full(post.n_draws, -np.inf)
+    lw[[3, 10]] = [0.0, np.log(3.0)]  # weights 1/4 and 3/4, every other draw 0
+    r = dataclasses.replace(post, log_weights=lw).predictive(4000, seed=0)
+    assert r.n_draws == 4000 and r.log_weights is None
+    hit10 = np.all(r.draws == post.draws[10], axis=1)
+    assert np.all(hit10 | np.all(r.draws == post.draws[3], axis=1))
+    assert abs(hit10.mean() - 0.75) < 0.03  # binomial sd 0.007
+    res = r.diagnostics["resampled"]
+    assert res["distinct"] == 2 and res["of"] == post.n_draws and res["weights_ess"] == pytest.approx(1.6)
+    plain = dataclasses.replace(post, log_weights=None)
+    assert plain.predictive() is plain
+    np.testing.assert_array_equal(plain.predictive(5, seed=2).draws, plain.subset(5, seed=2).draws)

@@ -227,7 +227,7 @@ def test_posterior_sweep_writes_each_variants_bands_and_resumes(tmp_path):
     dims = ("drive.current_max",)
     assert ds.steady_step.dims == dims and ds.steady_step_draws.dims == dims + ("draw",)
     assert ds.draw_values.dims == ("draw", "posterior_parameter") and ds.sizes["draw"] == 3
-    post = preset_posterior("zhao2018").subset(3, seed=1)
+    post = preset_posterior("zhao2018").predictive(3, seed=1)  # resampled by the importance weights
     np.testing.assert_array_equal(ds.draw_values.values, post.draws)
     assert list(ds.posterior_parameter.values) == list(post.names)
     for name in ("steady_step", "mean_velocity", "staircase_index", "staircase_departure", "preload_needed"):

@@ -75,6 +75,7 @@ def test_conditions_are_lanes_and_the_bands_are_numpys_quantiles_of_the_draws():
     pred = unc.predict(design, post, conditions=cond, nominal={"drive.current_max": 4.0, "drive.frequency": 10.0},
                        n_cycles=CYCLES, n_transient=1)
     assert pred.per_draw["steady_step"].shape == (2, 2) and pred.lanes == 2 * 2 + 1
+    assert pred.resampled["of"] == 2 and pred.summary(0)["resampled"] == pred.resampled  # the draws carry weights
     for m in ("steady_step", "staircase_index"):
         b = pred.band(m)
         for q, level in unc.QUANTILES.items():

@@ -109,6 +109,20 @@ class Posterior:
         return dataclasses.replace(self, draws=self.draws[idx], log_weights=None,
                                    diagnostics={**self.diagnostics, "resampled": dict(seed=int(seed), draws=int(n))})
 
+    def predictive(self, n: int | None = None, seed: int = 0) -> "Posterior":
+        """The draws a prediction runs (``uncertainty.predict``, sweeps, the robust optimizer,
+        ``msidm reproduce``): with importance weights, ``n`` draws (default S) resampled in
+        proportion to them (``resample``: an unweighted sample of the engine-corrected posterior,
+        with repeats, worth about ``weights_ess`` distinct draws), so that every quantile and share
+        downstream is the corrected posterior's; without weights, ``subset(n, seed)``."""
+        if self.log_weights is None:
+            return self if n is None else self.subset(n, seed)
+        ess = weights_ess(self.log_weights)
+        out = self.resample(n, seed)
+        distinct = int(np.unique(out.draws, axis=0).shape[0])
+        return dataclasses.replace(out, diagnostics={**out.diagnostics, "resampled": dict(
+            out.diagnostics["resampled"], weights_ess=float(ess), distinct=distinct, of=int(self.n_draws))})
+
     def subset(self, n: int, seed: int = 0) -> "Posterior":
         """``n`` of the draws (the first n if n >= S: all), chosen without replacement (seeded)."""
         if n >= self.n_draws:

@@ -124,6 +124,23 @@ def finish(command, code, reason=None):
     return code
 
 
+# --- a calibration's posterior: the same three flags on simulate, sweep and reproduce ---------
+
+POSTERIOR_SOURCES = ("a posterior.json that msidm calibrate writes, or a preset with a shipped posterior: zhao2018; "
+                     "draws with importance weights are resampled in proportion to them")
+
+
+def add_posterior_options(parser, use, draws_help, *, lowest=1, seed=True, seed_default=None):
+    """``--posterior FILE|PRESET`` (help: ``use``, then what it accepts), ``--draws N`` (at least
+    ``lowest``; help ``draws_help``) and, with ``seed``, ``--seed N`` (default ``seed_default``)."""
+    parser.add_argument("--posterior", metavar="FILE|PRESET", help=f"{use} ({POSTERIOR_SOURCES})")
+    parser.add_argument("--draws", type=int_at_least(lowest), metavar="N", help=draws_help)
+    if seed:
+        parser.add_argument("--seed", type=int_at_least(0), default=seed_default, metavar="N",
+                            help="which draws, when --draws is below the posterior's count or its draws carry "
+                                 "importance weights (the resampling's seed), integer >= 0 (default 0)")
+
+
 def load_posterior(spec, draws=None, option="--posterior", lowest=1):
     """The posterior of ``--posterior FILE|PRESET`` (``uncertainty.resolve_posterior``), refused in
     one line (exit 2) if unreadable, or if ``draws`` exceeds the draws it holds."""

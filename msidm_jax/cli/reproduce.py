@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import EXIT_CARE, EXIT_OK, UserError, finish, load_posterior, non_negative_int
+from ._common import EXIT_CARE, EXIT_OK, UserError, add_posterior_options, finish, load_posterior
 
 
 def add_parser(sub):
@@ -13,15 +13,10 @@ def add_parser(sub):
                    help="the design (default zhao2018, the calibrated preset)")
     r.add_argument("--quick", action="store_true", help="fewer cycles, currents, frequencies and posterior draws "
                                                         "(a smoke run)")
-    r.add_argument("--posterior", metavar="FILE|PRESET",
-                   help="the calibration's posterior whose draws give the 50 %% and 90 %% bands: a posterior.json "
-                        "(msidm calibrate writes one) or a preset with a shipped posterior (default: the preset's "
-                        "own, zhao2018; other presets get no bands without it)")
-    r.add_argument("--draws", type=non_negative_int, metavar="N",
-                   help="posterior draws run through the batch engine, 0 to the posterior's count (default 200, "
-                        "--quick 16; 0: no bands)")
-    r.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
-                   help="which draws, when --draws is below the posterior's count, integer >= 0 (default 0)")
+    add_posterior_options(r, "the calibration's posterior whose draws give the 50 %% and 90 %% bands (default: the "
+                             "preset's own, zhao2018; other presets get no bands without it)",
+                          "posterior draws run through the batch engine, 0 to the posterior's count (default 200, "
+                          "--quick 16; 0: no bands)", lowest=0, seed_default=0)
     r.set_defaults(func=cmd_reproduce)
     return r
 
@@ -73,4 +68,8 @@ def cmd_reproduce(args):
               f"{len(post['conditions']['frequency_Hz'])} frequencies = {post['draw_lanes']} lanes "
               f"(+ {post['nominal_lanes']} nominal) in one engine run: compile {post['compile_seconds']:.1f} s, "
               f"run {post['seconds']:.1f} s")
+        r = post.get("resampled") or {}
+        if r:
+            print(f"posterior draws: resampled by importance weight from {r['of']}: {r['distinct']} distinct, "
+                  f"weights' effective sample size {r['weights_ess']:.1f}")
     return finish("reproduce", *outcome(report))

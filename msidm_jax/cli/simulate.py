@@ -10,8 +10,8 @@ import sys
 import numpy as np
 
 from .._validation import atomic_write, check_writable, enable_x64
-from ._common import EXIT_CARE, EXIT_FAILED, EXIT_OK, UserError, build_design, finish, int_at_least, load_posterior, \
-    non_negative_int, number, positive_float, positive_int
+from ._common import EXIT_CARE, EXIT_FAILED, EXIT_OK, UserError, add_posterior_options, build_design, finish, \
+    int_at_least, load_posterior, number, positive_float, positive_int
 
 DEFAULT_DRAWS = 200  # --posterior's draws unless --draws says otherwise
 
@@ -62,16 +62,10 @@ def add_parser(sub):
     s.add_argument("--stall-load", action="store_true",
                    help="also find the stall load: the largest axial load at which the steady step is still forward")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="set any parameter by dotted name (SI)")
-    s.add_argument("--posterior", metavar="FILE|PRESET",
-                   help="also simulate the design under each draw of a calibration's posterior (a posterior.json "
-                        "that msidm calibrate writes, or a preset with a shipped posterior: zhao2018), as lanes of the "
-                        "batch engine, and report each result as median and 5-95 %% interval over the draws, with the "
-                        "share of draws that failed or lost stick-slip")
-    s.add_argument("--draws", type=positive_int, metavar="N",
-                   help=f"with --posterior: how many of its draws, 1 to the draws it holds (default {DEFAULT_DRAWS})")
-    s.add_argument("--seed", type=non_negative_int, metavar="N",
-                   help="with --posterior: which draws, when --draws is below the posterior's count, integer >= 0 "
-                        "(default 0)")
+    add_posterior_options(s, "also simulate the design under each draw of a calibration's posterior, as lanes of the "
+                             "batch engine, and report each result as median and 5-95 %% interval over the draws, with "
+                             "the share of draws that failed or lost stick-slip",
+                          f"with --posterior: how many of its draws, 1 to the draws it holds (default {DEFAULT_DRAWS})")
     s.add_argument("--json", action="store_true", help="print the results as JSON")
     s.add_argument("--trajectory", metavar="FILE.csv", help="write the time series as CSV")
     s.add_argument("--plot", metavar="FILE.png", help="plot displacement and current against time")
@@ -340,6 +334,10 @@ def print_posterior(p, quiet=False):
         print(f"posterior         {p['draws']} draws of {p['posterior'] or 'a posterior'} ({p['method']}; "
               f"{len(p['parameters'])} values), {p['lanes']} lanes of the batch engine ({p['n_cycles']} cycles): "
               f"compile {p['compile_seconds']:.1f} s, run {p['seconds']:.1f} s; median [5 %, 95 %] (50 %: [25 %, 75 %])")
+        r = p.get("resampled") or {}
+        if r:
+            print(f"                  resampled by importance weight from {r['of']} draws: {r['distinct']} distinct, "
+                  f"weights' effective sample size {r['weights_ess']:.1f}")
     rows = [("steady step", "steady_step", 1e9, "nm", ".3f"), ("mean velocity", "mean_velocity", 1e6, "µm/s", ".4f")]
     if not quiet:
         rows += [("staircase index", "staircase_index", 1.0, "", ".3f"), ("preload needed", "preload_needed", 1.0, "N", ".0f")]

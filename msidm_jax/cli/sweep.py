@@ -7,7 +7,7 @@ import os
 import sys
 
 from .._validation import enable_x64
-from ._common import EXIT_CARE, EXIT_OK, UserError, finish, non_negative_int, positive_int
+from ._common import EXIT_CARE, EXIT_OK, UserError, add_posterior_options, finish, non_negative_int, positive_int
 
 
 def add_parser(sub):
@@ -19,14 +19,11 @@ def add_parser(sub):
     w.add_argument("--resume", dest="fresh", action="store_false", default=False,
                    help="reuse finished chunks of an interrupted run of the same configuration (default)")
     w.add_argument("--fresh", dest="fresh", action="store_true", help="discard finished chunks and start over")
-    w.add_argument("--posterior", metavar="FILE|PRESET",
-                   help="also run every variant under draws of a calibration's posterior (a posterior.json that "
-                        "msidm calibrate writes, or a preset with a shipped posterior: zhao2018) and write each "
-                        "variant's median and 5/25/75/95 %% quantiles over the draws (replaces the configuration's "
-                        "[posterior] source; docs/sweeps.md)")
-    w.add_argument("--draws", type=positive_int, metavar="N",
-                   help="posterior draws per variant, 1 to the posterior's count (default: [posterior] draws, "
-                        "else 100, sweep.config.DEFAULT_DRAWS); needs --posterior or a [posterior] section")
+    add_posterior_options(w, "also run every variant under draws of a calibration's posterior and write each "
+                             "variant's median and 5/25/75/95 %% quantiles over the draws (replaces the configuration's "
+                             "[posterior] source; docs/sweeps.md)",
+                          "posterior draws per variant, 1 to the posterior's count (default: [posterior] draws, else "
+                          "100, sweep.config.DEFAULT_DRAWS); needs --posterior or a [posterior] section", seed=False)
     w.add_argument("--devices", type=positive_int, metavar="N",
                    help="JAX CPU devices to shard chunks over (default: the number of CPU cores)")
     w.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed coordinator (multi-process runs)")

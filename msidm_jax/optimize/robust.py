@@ -131,11 +131,12 @@ def drawn_names(post, design, variables=()):
 def draw_values(post, design, variables=(), n=None, seed=0):
     """(names, values (S, m)): the parameter values each draw sets (``drawn_names``; the damping
     ratio converted to friction.bristle_damping at the calibrated slider mass, see the module's
-    docstring), for ``n`` of the posterior's draws (seeded; all of them if n is None or >= S)."""
+    docstring), for ``n`` of the posterior's draws (seeded; all of them if n is None or >= S; with importance
+    weights, ``n`` or S draws resampled in proportion to them: ``Posterior.predictive``)."""
     from .._params import get_param
     from ..calibrate.problem import BRISTLE_DAMPING_RATIO
 
-    sub = post if n is None else post.subset(int(n), int(seed))
+    sub = post.predictive(None if n is None else int(n), int(seed))  # importance weights: resampled
     names = drawn_names(post, design, variables)
     col = {name: j for j, name in enumerate(post.names)}
     out_names, cols = [], []

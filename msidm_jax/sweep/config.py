@@ -167,7 +167,7 @@ def attach_posterior(cfg: SweepConfig, source, draws=None, seed=None, *, where="
     seed = 0 if seed is None else seed
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         _fail(path, f"{where} key 'seed'", f"{seed!r} must be an integer >= 0")
-    spec = PosteriorSpec(source=source, draws=draws, seed=seed, posterior=post.subset(draws, seed))
+    spec = PosteriorSpec(source=source, draws=draws, seed=seed, posterior=post.predictive(draws, seed))
     clash = sorted(spec.sets & (set(cfg.names) | set(cfg.base)))
     if clash:
         section = "[base]" if clash[0] in cfg.base else f"[{cfg.kind}]"
