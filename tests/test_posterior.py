@@ -95,3 +95,48 @@ def test_weighted_draws_are_resampled_for_prediction():
     plain = dataclasses.replace(post, log_weights=None)
     assert plain.predictive() is plain
     np.testing.assert_array_equal(plain.predictive(5, seed=2).draws, plain.subset(5, seed=2).draws)
+
+
+def test_adaptive_multiple_importance_sampling_corrects_a_cut_and_curved_posterior():
+    """As on the paper's data: the data pin one log-value (a = 1 + 0.3 b^2, sigma 0.05), a one-sided
+    condition cuts the other (b <= -0.3: a hinge residual, flat at the mode, so the Laplace normal
+    knows nothing of it) and the prior alone sees b. Few Laplace draws carry the weight (ESS 4-44 of
+    1000 over three seeds); after 4 rounds many more do (> 10x), and the weighted means and sds are
+    the exact posterior's (by quadrature on a grid over the box) to within 0.2 sd and 25 %, where
+    the Laplace draws' weighted ones are further off."""
+    lo, hi = np.exp(np.full(2, -2.0)), np.exp(np.full(2, 2.0))   # prior: N(0, 1) in each log-value
+
+    def residuals(values):
+        t = np.log(values)
+        return np.stack([(t[:, 0] - 1.0 - 0.3 * t[:, 1] ** 2) / 0.05, np.maximum(t[:, 1] + 0.3, 0.0) / 0.01], 1)
+
+    g = np.linspace(-2, 2, 1601)
+    ta, tb = np.meshgrid(g, g, indexing="ij")
+    logp = -0.5 * (((ta - 1 - 0.3 * tb ** 2) / 0.05) ** 2 + (np.maximum(tb + 0.3, 0) / 0.01) ** 2 + ta ** 2 + tb ** 2)
+    p = np.exp(logp - logp.max())
+    p /= p.sum()
+    exact_mean = np.array([(p * ta).sum(), (p * tb).sum()])
+    exact_sd = np.sqrt(np.array([(p * ta ** 2).sum(), (p * tb ** 2).sum()]) - exact_mean ** 2)
+
+    def errors(post):  # (mean error in exact sds, relative sd error), each value's worst
+        w, t = post.weights(), np.log(post.draws)
+        m = w @ t
+        return np.max(np.abs(m - exact_mean) / exact_sd), np.max(np.abs(np.sqrt(w @ (t - m) ** 2) / exact_sd - 1))
+
+    problem = types.SimpleNamespace(targets=types.SimpleNamespace(trajectory=None, steps=(), stick_slip=()))
+    mean, cov = np.array([1.0, 0.0]), np.linalg.inv(np.diag([1 / 0.05 ** 2 + 1.0, 1.0]))
+    for seed in range(3):
+        draws, redrawn = posterior._truncated_normal(mean, cov, np.log(lo), np.log(hi), 1000, seed)
+        lap = posterior.Posterior(names=("a", "b"), lo=lo, hi=hi, optimum=np.exp(mean), mean_log=mean, cov_log=cov,
+                                  draws=np.exp(draws), diagnostics=dict(redrawn_fraction=redrawn))
+        checked = posterior.apply_check(problem, lap, "weights", residuals=residuals(lap.draws))
+        amis = posterior.adapt(problem, checked, 4, seed=seed + 1, residuals_fn=residuals)
+        ess = [h["weights_ess"] for h in amis.diagnostics["adaptation"]]
+        assert amis.method == "laplace+amis" and len(ess) == 5 and amis.n_draws == 5000
+        assert ess[0] == pytest.approx(posterior.weights_ess(checked.log_weights), rel=1e-9)
+        assert ess[-1] > 10 * ess[0], ess  # every round's draws count, each against the mixture of proposals
+        e_mean, e_sd = errors(amis)
+        assert e_mean < 0.2 and e_sd < 0.25, (seed, e_mean, e_sd)
+        assert max(errors(checked)) > max(e_mean, e_sd), seed
+    with pytest.raises(ValueError, match="rounds = 0"):
+        posterior.adapt(problem, lap, 0, residuals_fn=residuals)

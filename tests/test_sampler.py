@@ -151,6 +151,9 @@ def test_nuts_through_the_simulator_agrees_with_the_laplace_normal():
     (["calibrate", "--chains", "1"], ["--chains", ">= 2"]),
     (["calibrate", "--warmup", "-1"], ["--warmup", "-1"]),
     (["calibrate", "--draw-check", "drop"], ["--draw-check", "invalid choice"]),
+    (["calibrate", "--adapt", "2", "--draw-check", "reject"], ["--adapt", "--draw-check weights", "reject"]),
+    (["calibrate", "--adapt", "2", "--sampler", "nuts"], ["--adapt", "--sampler laplace", "nuts"]),
+    (["calibrate", "--adapt", "-1"], ["--adapt", "-1"]),
 ])
 def test_calibrate_refuses_bad_posterior_options(argv, words, capsys):
     try:

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Posterior", "laplace", "save", "load", "preset_posterior", "posterior_designs", "FORMAT", "log_prior",
+__all__ = ["Posterior", "laplace", "adapt", "log_target", "save", "load", "preset_posterior", "posterior_designs", "FORMAT", "log_prior",
            "draw_residuals", "check_draws", "weights_ess", "apply_check", "CHECK_MODES"]
 
 FORMAT = "msidm-posterior/1"
@@ -246,8 +246,7 @@ def check_draws(problem, post: Posterior, residuals=None) -> dict:
     violating = np.any(hinge, axis=1) & ~failed
     d = theta - post.mean_log
     log_q = -0.5 * np.einsum("si,ij,sj->s", d, np.linalg.inv(post.cov_log), d)
-    log_post = -0.5 * np.sum(np.where(np.isfinite(res), res, 0.0) ** 2, axis=1) + log_prior(theta, post.lo, post.hi)
-    log_w = np.where(failed, -np.inf, log_post - log_q)
+    log_w = log_target(res, theta, post.lo, post.hi) - log_q  # -inf where the simulation failed
     finite = np.isfinite(log_w)
     if np.any(finite):
         log_w = np.where(finite, log_w - np.max(log_w[finite]), -np.inf)
@@ -291,6 +290,86 @@ def apply_check(problem, post: Posterior, mode: str = "weights", log=None, resid
         summary["kept"] = int(keep.sum())
     return dataclasses.replace(post, draws=post.draws[keep], log_weights=chk["log_weights"][keep],
                                diagnostics={**post.diagnostics, "check": summary})
+
+
+def log_target(residuals, theta, lo, hi):
+    """The exact log-posterior of draws (log-values ``theta`` (S, n), their data ``residuals`` (S, m)),
+    up to a constant common to every draw: -0.5 |r|^2 + ``log_prior``; -inf where a simulation failed."""
+    res = np.asarray(residuals, float)
+    ok = np.all(np.isfinite(res), axis=1)
+    return np.where(ok, -0.5 * np.sum(np.where(np.isfinite(res), res, 0.0) ** 2, axis=1) + log_prior(theta, lo, hi),
+                    -np.inf)
+
+
+def _log_normal(theta, mean, cov):
+    """The normalized log-density of N(mean, cov) at each row of ``theta``."""
+    chol = np.linalg.cholesky(cov)
+    z = np.linalg.solve(chol, (theta - mean).T)
+    return -0.5 * np.sum(z ** 2, axis=0) - np.sum(np.log(np.diag(chol))) - 0.5 * mean.size * np.log(2 * np.pi)
+
+
+def adapt(problem, post: Posterior, rounds: int = 4, *, residuals=None, inflate: float = 1.5, seed: int = 0,
+          log=None, residuals_fn=None) -> Posterior:
+    """Adaptive multiple importance sampling (AMIS, Cornuet, Marin, Mira & Robert 2012) from the
+    Laplace posterior ``post``: each round fits a normal proposal in log(values) to every draw so far
+    with its weight (the weighted mean; the weighted covariance, shrunk towards the previous
+    proposal's by d / (ESS + d) when few draws carry the weight, d the number of values, and
+    widened by ``inflate``), draws as many new ones inside the ranges and simulates them (one
+    batch-engine run of their conditions, as the check: ``residuals_fn``, default
+    ``draw_residuals``); then every draw of every round is re-weighed against the mixture of all
+    the proposals so far (each truncated normal normalized by its share inside the ranges), so no
+    draw is wasted and a poor round cannot make a few weights explode. ``residuals``: the Laplace
+    draws' residuals when already computed. Returns all the draws with their log-weights (method
+    ``laplace+amis``; ``mean_log``/``cov_log`` the last proposal), the effective sample size after
+    each round in ``diagnostics["adaptation"]``. docs/calibration.md, "Adaptive importance sampling"."""
+    log = log or (lambda *a: None)
+    simulate = residuals_fn or (lambda d: draw_residuals(problem, d))
+    if rounds < 1:
+        raise ValueError(f"rounds = {rounds}: at least 1")
+    a, b = np.log(post.lo), np.log(post.hi)
+    dim = len(post.names)
+    res0 = simulate(post.draws) if residuals is None else np.asarray(residuals, float)
+    thetas = [np.log(post.draws)]
+    log_p = [log_target(res0, thetas[0], post.lo, post.hi)]
+    # the Laplace draws' share inside the box: its truncation constant (redrawn_fraction of laplace)
+    proposals = [(post.mean_log, post.cov_log, 1.0 - float(post.diagnostics.get("redrawn_fraction", 0.0)))]
+
+    def weigh():
+        theta = np.concatenate(thetas)
+        comps = np.stack([_log_normal(theta, m, c) - np.log(z) for m, c, z in proposals])
+        log_q = np.logaddexp.reduce(comps, axis=0) - np.log(len(proposals))
+        lw = np.concatenate(log_p) - log_q
+        finite = np.isfinite(lw)
+        return theta, np.where(finite, lw - (lw[finite].max() if finite.any() else 0.0), -np.inf)
+
+    theta, lw = weigh()
+    history = [dict(round=0, draws=int(theta.shape[0]), weights_ess=weights_ess(lw))]
+    for k in range(1, rounds + 1):
+        ess = weights_ess(lw)
+        w = np.exp(lw)
+        w = w / w.sum()
+        mean = w @ theta
+        d = theta - mean
+        prev_cov = proposals[-1][1]
+        shrink = ess / (ess + dim)
+        cov = inflate * (shrink * (w[:, None] * d).T @ d + (1 - shrink) * prev_cov)
+        cov = (cov + cov.T) / 2 + 1e-12 * np.eye(dim)
+        draws, redrawn = _truncated_normal(mean, cov, a, b, post.n_draws, seed + 7919 * k)
+        res = simulate(np.exp(draws))
+        thetas.append(draws)
+        log_p.append(log_target(res, draws, post.lo, post.hi))
+        proposals.append((mean, cov, 1.0 - float(redrawn)))
+        theta, lw = weigh()
+        violating = float(np.mean(np.nan_to_num(res[:, hinge_rows(problem)[0]], nan=np.inf) > 0)) \
+            if hinge_rows(problem)[0] else 0.0
+        history.append(dict(round=k, draws=int(theta.shape[0]), weights_ess=weights_ess(lw),
+                            new_violating_fraction=violating, new_failed_fraction=float(np.mean(~np.isfinite(log_p[-1])))))
+        log(f"msidm calibrate: adaptive importance sampling, round {k}/{rounds}: {theta.shape[0]} draws, weights' "
+            f"effective sample size {history[-1]['weights_ess']:.1f}; {100 * violating:.1f} % of the new draws "
+            "violate a stick-slip condition")
+    return dataclasses.replace(post, draws=np.exp(theta), log_weights=lw, mean_log=proposals[-1][0],
+                               cov_log=proposals[-1][1], method="laplace+amis",
+                               diagnostics={**post.diagnostics, "adaptation": history})
 
 
 # Below this fraction of effective draws the importance weights say the Laplace normal misses the
@@ -374,7 +453,7 @@ def paper_preset_problem(name: str = "zhao2018"):
 
 
 def paper_preset_laplace(name: str = "zhao2018", n_draws: int = 1000, seed: int = 0, draw_check: str = "weights",
-                         residuals=None) -> Posterior:
+                         residuals=None, adapt_rounds: int = 0, log=None) -> Posterior:
     """The Laplace approximation of the paper calibration at a calibrated preset's values (no fit),
     its draws checked through the engine (``apply_check``, as ``msidm calibrate`` does): what
     presets/zhao2018.posterior.json holds (``python -m msidm_jax.calibrate.posterior`` writes it)."""
@@ -385,7 +464,10 @@ def paper_preset_laplace(name: str = "zhao2018", n_draws: int = 1000, seed: int 
     problem = paper_preset_problem(name)
     result = result_at(problem, current_values(problem, preset(name)))
     post = laplace(result, n_draws=n_draws, seed=seed)
-    post = apply_check(problem, post, draw_check, residuals=residuals)
+    if adapt_rounds:
+        residuals = draw_residuals(problem, post.draws) if residuals is None else residuals
+    checked = apply_check(problem, post, draw_check, residuals=residuals, log=log)
+    post = adapt(problem, checked, adapt_rounds, residuals=residuals, seed=seed, log=log) if adapt_rounds else checked
     return dataclasses.replace(post, source=f"paper calibration at preset {name}")
 
 
@@ -419,5 +501,8 @@ if __name__ == "__main__":  # regenerate the shipped posterior of zhao2018
 
     enable_x64()
     out = Path(__file__).resolve().parent.parent / "presets" / "zhao2018.posterior.json"
-    save(out, paper_preset_laplace("zhao2018"))
+    import sys
+
+    rounds = int(sys.argv[1]) if len(sys.argv) > 1 else 0  # adaptive importance sampling rounds
+    save(out, paper_preset_laplace("zhao2018", adapt_rounds=rounds, log=print))
     print(f"wrote {out}")

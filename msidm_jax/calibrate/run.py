@@ -63,12 +63,13 @@ def data_problem(data, base, fit_names=DEFAULT_DATA_FIT, n_cycles: int = 8) -> P
 
 def run_calibration(problem: Problem, out_dir, *, starts: int = 4, seed: int = 0, preset_name="calibrated",
                     description="", log=print, frequency_scan=True, n_draws: int = 1000, sampler: str = "laplace",
-                    chains: int = 4, warmup: int = 100, draw_check: str = "weights"):
+                    chains: int = 4, warmup: int = 100, draw_check: str = "weights", adapt_rounds: int = 0):
     """Fit, analyse identifiability, write preset.toml, posterior.json, calibration.md/.json and
     identifiability.png. The posterior (``calibrate.posterior``, docs/calibration.md "Posterior"):
     ``sampler="laplace"``: ``n_draws`` draws of the Laplace approximation at the optimum, checked
     through the engine as ``draw_check`` says (``posterior.apply_check``: importance weights, or
-    rejection of the draws that break a stick-slip condition, or nothing); ``"nuts"``: NUTS
+    rejection of the draws that break a stick-slip condition, or nothing), then ``adapt_rounds``
+    rounds of adaptive importance sampling (``posterior.adapt``; weights only); ``"nuts"``: NUTS
     (``calibrate.sampler``) warm-started from it, ``chains`` chains of ceil(n_draws / chains) draws
     after ``warmup`` adaptation steps."""
     from . import posterior
@@ -105,8 +106,16 @@ def run_calibration(problem: Problem, out_dir, *, starts: int = 4, seed: int = 0
             f"{d['divergences']} divergences, {d['gradient_evaluations']} gradients in {d['seconds']:.0f} s")
         what = f"{post.n_draws} NUTS draws"
     elif sampler == "laplace":
-        post = posterior.apply_check(problem, post, draw_check, log=log)
-        what = f"{post.n_draws} draws of the Laplace approximation" + (
+        res = None
+        if adapt_rounds:
+            if draw_check != "weights":
+                raise ValueError(f"adapt_rounds = {adapt_rounds} needs draw_check 'weights', not {draw_check!r}")
+            res = posterior.draw_residuals(problem, post.draws)  # the check's, reused by the adaptation
+        post_checked = posterior.apply_check(problem, post, draw_check, log=log, residuals=res)
+        post = posterior.adapt(problem, post_checked, adapt_rounds, residuals=res, seed=seed, log=log) \
+            if adapt_rounds else post_checked
+        what = f"{post.n_draws} draws of the Laplace approximation" + (" and adaptive importance sampling"
+                                                                      if adapt_rounds else "") + (
             {"weights": ", with importance weights", "reject": ", those that break a stick-slip condition rejected"}
             .get(draw_check, ""))
     else:

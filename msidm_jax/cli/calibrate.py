@@ -49,6 +49,11 @@ def add_parser(sub):
                    help="with --sampler laplace, its draws simulated through the engine: weights keeps them with "
                         "importance weights (exact over Laplace density), reject also drops those that break a "
                         "one-sided stick-slip condition, none skips the check (default weights)")
+    c.add_argument("--adapt", type=non_negative_int, default=0, metavar="N",
+                   help="with --sampler laplace and --draw-check weights: N rounds of adaptive importance sampling "
+                        "after the check, each a normal refitted to the weighted draws, drawn and weighed through the "
+                        "engine again (one check's cost each); the round with the largest effective sample size is "
+                        "kept (default 0)")
     c.add_argument("--out", default="calibration", metavar="DIR", help="output folder (default ./calibration)")
     c.set_defaults(func=cmd_calibrate)
     return c
@@ -59,6 +64,9 @@ def cmd_calibrate(args):
 
     if args.data is None and args.fit:
         raise UserError("--fit needs --data: the paper calibration fits its own parameter set")
+    if args.adapt and (args.sampler != "laplace" or args.draw_check != "weights"):
+        raise UserError(f"argument --adapt: {args.adapt} rounds need --sampler laplace and --draw-check weights "
+                        f"(given --sampler {args.sampler}, --draw-check {args.draw_check})")
     if args.sampler == "nuts":
         from ..calibrate.sampler import require_uq
 
@@ -90,6 +98,7 @@ def cmd_calibrate(args):
     result, _, _, _ = run.run_calibration(problem, args.out, starts=args.starts, seed=args.seed, preset_name=name,
                         description=description, frequency_scan=args.data is None, n_draws=args.draws,
                         sampler=args.sampler, chains=args.chains, warmup=args.warmup, draw_check=args.draw_check,
+                        adapt_rounds=args.adapt,
                         log=calibration_log(args.progress, args.quiet, lines))
     if args.quiet and lines:
         print(lines[-1])  # the last line of the log: what was written where
