@@ -47,8 +47,10 @@ def test_save_load_round_trip_and_errors(tmp_path):
     path = tmp_path / "p.json"
     posterior.save(path, post)
     back = posterior.load(path)
-    assert back.names == post.names and back.method == "laplace"
+    assert back.names == post.names and back.method == post.method == "laplace+amis"
     np.testing.assert_array_equal(back.draws, post.draws)
+    np.testing.assert_array_equal(back.log_weights, post.log_weights)
+    assert back.diagnostics == post.diagnostics
     np.testing.assert_array_equal(back.cov_log, post.cov_log)
     (tmp_path / "bad.json").write_text('{"format": "other"}')
     with pytest.raises(ValueError, match="format"):
@@ -62,10 +64,15 @@ def test_save_load_round_trip_and_errors(tmp_path):
 def test_shipped_zhao2018_posterior_as_lanes():
     post = posterior.preset_posterior("zhao2018")
     base = preset("zhao2018")
-    assert post.n_draws == 1000 and set(post.names) == set(PARAMETERS)
+    # 1000 Laplace draws and 10 rounds of adaptive importance sampling, those with a weight kept
+    assert post.method == "laplace+amis" and set(post.names) == set(PARAMETERS)
+    ess = [h["weights_ess"] for h in post.diagnostics["adaptation"]]
+    assert len(ess) == 11 and ess[0] < 20 and posterior.weights_ess(post.log_weights) > 250
+    assert post.diagnostics["pruned"]["mass_dropped"] < 1e-4 and post.n_draws == post.diagnostics["pruned"]["kept"]
     # the optimum is the preset's values; the three data directions pin the return permeability best
     assert post.optimum[post.names.index("coil.resistance")] == pytest.approx(float(base.coil.resistance), rel=1e-6)
-    assert np.argmin(post.sd_log()) == post.names.index("coil.return_permeability")
+    w, t = post.weights(), np.log(post.draws)
+    assert np.argmin(np.sqrt(w @ (t - w @ t) ** 2)) == post.names.index("coil.return_permeability")
     assert np.all((post.draws >= post.lo) & (post.draws <= post.hi))
     d = posterior.posterior_designs(base, post, n=7, seed=1)
     sub = post.subset(7, seed=1)
@@ -140,3 +147,14 @@ def test_adaptive_multiple_importance_sampling_corrects_a_cut_and_curved_posteri
         assert max(errors(checked)) > max(e_mean, e_sd), seed
     with pytest.raises(ValueError, match="rounds = 0"):
         posterior.adapt(problem, lap, 0, residuals_fn=residuals)
+
+
+def test_pruning_keeps_the_weighted_mass():
+    post = posterior.preset_posterior("zhao2018")
+    p = post.pruned(1e-3)
+    d = p.diagnostics["pruned"]
+    assert d["of"] == post.n_draws and d["kept"] == p.n_draws <= post.n_draws and d["mass_dropped"] < 0.02
+    w = post.weights()
+    np.testing.assert_allclose(p.weights(), w[w >= 1e-3 * w.max()] / w[w >= 1e-3 * w.max()].sum(), rtol=1e-12)
+    plain = dataclasses.replace(post, log_weights=None)
+    assert plain.pruned() is plain

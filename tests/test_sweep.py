@@ -17,7 +17,10 @@ import xarray as xr
 import msidm_jax as mj
 from msidm_jax import sweep as sw
 from msidm_jax.cli import main
+from msidm_jax.calibrate.posterior import preset_posterior
 from pathhelpers import unwritable_folder
+
+SHIPPED_DRAWS = preset_posterior("zhao2018").n_draws
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -174,8 +177,8 @@ seed = 3
      ["bad.toml", "[posterior] key 'source'", "'paper'", "zhao2018"]),
     ('[posterior]\nsource = "none.json"\n[grid]\n"coil.turns" = [800.0]',
      ["bad.toml", "[posterior] key 'source'", "none.json", "not found"]),
-    ('[posterior]\nsource = "zhao2018"\ndraws = 5000\n[grid]\n"coil.turns" = [800.0]',
-     ["bad.toml", "[posterior] key 'draws'", "5000", "[1, 1000]"]),
+    ('[posterior]\nsource = "zhao2018"\ndraws = 99999\n[grid]\n"coil.turns" = [800.0]',
+     ["bad.toml", "[posterior] key 'draws'", "99999", f"[1, {SHIPPED_DRAWS}]"]),
     ('[posterior]\nsource = "zhao2018"\nseed = -1\n[grid]\n"coil.turns" = [800.0]',
      ["bad.toml", "[posterior] key 'seed'", "-1", ">= 0"]),
     ('[posterior]\nsource = "zhao2018"\n[grid]\n"coil.resistance" = [4.0, 5.0]',

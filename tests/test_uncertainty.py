@@ -35,7 +35,7 @@ def test_band_is_numpys_quantiles_over_the_draws_with_a_result():
 
 def test_resolve_posterior_names_what_it_accepts(tmp_path):
     post = unc.resolve_posterior("zhao2018")
-    assert post.n_draws == 1000 and unc.resolve_posterior(post) is post
+    assert post.method == "laplace+amis" and post.n_draws > 1000 and unc.resolve_posterior(post) is post
     with pytest.raises(ValueError, match="neither a file nor a preset with a shipped posterior.*zhao2018"):
         unc.resolve_posterior("paper")
     with pytest.raises(FileNotFoundError, match="posterior file"):
@@ -127,7 +127,7 @@ def test_simulate_posterior_prints_median_and_interval_and_exits_as_the_run(caps
 @pytest.mark.parametrize("argv, needles", [
     (["--posterior", "nosuch.json"], ["--posterior", "nosuch.json", "not found"]),
     (["--posterior", "paper"], ["--posterior", "'paper'", "zhao2018"]),
-    (["--posterior", "zhao2018", "--draws", "5000"], ["--draws", "5000", "[1, 1000]"]),
+    (["--posterior", "zhao2018", "--draws", "99999"], ["--draws", "99999", f"[1, {preset_posterior('zhao2018').n_draws}]"]),
     (["--posterior", "zhao2018", "--draws", "0"], ["--draws", "0", ">= 1"]),
     (["--draws", "10"], ["--draws", "needs --posterior"]),
     (["--seed", "1"], ["--seed", "needs --posterior"]),

@@ -123,6 +123,19 @@ class Posterior:
         return dataclasses.replace(out, diagnostics={**out.diagnostics, "resampled": dict(
             out.diagnostics["resampled"], weights_ess=float(ess), distinct=distinct, of=int(self.n_draws))})
 
+    def pruned(self, rel: float = 1e-6) -> "Posterior":
+        """The draws whose importance weight is at least ``rel`` times the largest (all of them
+        without weights): the rest carry a negligible share of the mass (reported in the
+        diagnostics as ``pruned``), and the file is smaller."""
+        if self.log_weights is None:
+            return self
+        w = self.weights()
+        keep = w >= rel * w.max()
+        lw = np.asarray(self.log_weights, float)[keep]
+        return dataclasses.replace(self, draws=self.draws[keep], log_weights=lw, diagnostics={
+            **self.diagnostics, "pruned": dict(rel=float(rel), kept=int(keep.sum()), of=int(keep.size),
+                                               mass_dropped=float(w[~keep].sum()))})
+
     def subset(self, n: int, seed: int = 0) -> "Posterior":
         """``n`` of the draws (the first n if n >= S: all), chosen without replacement (seeded)."""
         if n >= self.n_draws:
@@ -471,6 +484,10 @@ def paper_preset_laplace(name: str = "zhao2018", n_draws: int = 1000, seed: int 
     return dataclasses.replace(post, source=f"paper calibration at preset {name}")
 
 
+# Rounds of adaptive importance sampling behind the shipped zhao2018 posterior (docs/calibration.md).
+SHIPPED_ADAPT_ROUNDS = 10
+
+
 def preset_posterior(name: str) -> Posterior:
     """The posterior shipped with a calibrated preset (``zhao2018``: presets/zhao2018.posterior.json,
     the Laplace approximation at the preset's values with the importance weights of its check,
@@ -503,6 +520,6 @@ if __name__ == "__main__":  # regenerate the shipped posterior of zhao2018
     out = Path(__file__).resolve().parent.parent / "presets" / "zhao2018.posterior.json"
     import sys
 
-    rounds = int(sys.argv[1]) if len(sys.argv) > 1 else 0  # adaptive importance sampling rounds
-    save(out, paper_preset_laplace("zhao2018", adapt_rounds=rounds, log=print))
+    rounds = int(sys.argv[1]) if len(sys.argv) > 1 else SHIPPED_ADAPT_ROUNDS  # adaptive importance sampling
+    save(out, paper_preset_laplace("zhao2018", adapt_rounds=rounds, log=print).pruned())
     print(f"wrote {out}")
