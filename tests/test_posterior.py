@@ -142,6 +142,8 @@ def test_adaptive_multiple_importance_sampling_corrects_a_cut_and_curved_posteri
         assert amis.method == "laplace+amis" and len(ess) == 5 and amis.n_draws == 5000
         assert ess[0] == pytest.approx(posterior.weights_ess(checked.log_weights), rel=1e-9)
         assert ess[-1] > 10 * ess[0], ess  # every round's draws count, each against the mixture of proposals
+        w = amis.weights()
+        np.testing.assert_allclose(amis.mean_log, w @ np.log(amis.draws), rtol=1e-12)  # the weighted moments
         e_mean, e_sd = errors(amis)
         assert e_mean < 0.2 and e_sd < 0.25, (seed, e_mean, e_sd)
         assert max(errors(checked)) > max(e_mean, e_sd), seed

@@ -333,7 +333,7 @@ def adapt(problem, post: Posterior, rounds: int = 4, *, residuals=None, inflate:
     the proposals so far (each truncated normal normalized by its share inside the ranges), so no
     draw is wasted and a poor round cannot make a few weights explode. ``residuals``: the Laplace
     draws' residuals when already computed. Returns all the draws with their log-weights (method
-    ``laplace+amis``; ``mean_log``/``cov_log`` the last proposal), the effective sample size after
+    ``laplace+amis``; ``mean_log``/``cov_log`` the weighted moments, ``weighted_moments``), the effective sample size after
     each round in ``diagnostics["adaptation"]``. docs/calibration.md, "Adaptive importance sampling"."""
     log = log or (lambda *a: None)
     simulate = residuals_fn or (lambda d: draw_residuals(problem, d))
@@ -380,9 +380,22 @@ def adapt(problem, post: Posterior, rounds: int = 4, *, residuals=None, inflate:
         log(f"msidm calibrate: adaptive importance sampling, round {k}/{rounds}: {theta.shape[0]} draws, weights' "
             f"effective sample size {history[-1]['weights_ess']:.1f}; {100 * violating:.1f} % of the new draws "
             "violate a stick-slip condition")
-    return dataclasses.replace(post, draws=np.exp(theta), log_weights=lw, mean_log=proposals[-1][0],
-                               cov_log=proposals[-1][1], method="laplace+amis",
-                               diagnostics={**post.diagnostics, "adaptation": history})
+    mean, cov = weighted_moments(theta, lw)
+    return dataclasses.replace(post, draws=np.exp(theta), log_weights=lw, mean_log=mean, cov_log=cov,
+                               method="laplace+amis", diagnostics={**post.diagnostics, "adaptation": history})
+
+
+def weighted_moments(theta, log_weights):
+    """The mean and covariance of log-values ``theta`` (S, n) under importance ``log_weights``: the
+    normal that matches a weighted posterior (``Posterior.mean_log``/``cov_log`` of adapted draws,
+    which ``sd_log`` and the posterior sensitivity read)."""
+    w = np.exp(np.asarray(log_weights, float) - np.max(log_weights))
+    w = np.where(np.isfinite(w), w, 0.0)
+    w = w / w.sum()
+    mean = w @ theta
+    d = theta - mean
+    cov = (w[:, None] * d).T @ d
+    return mean, (cov + cov.T) / 2
 
 
 # Below this fraction of effective draws the importance weights say the Laplace normal misses the
@@ -490,7 +503,8 @@ SHIPPED_ADAPT_ROUNDS = 10
 
 def preset_posterior(name: str) -> Posterior:
     """The posterior shipped with a calibrated preset (``zhao2018``: presets/zhao2018.posterior.json,
-    the Laplace approximation at the preset's values with the importance weights of its check,
+    the Laplace approximation at the preset's values, its check and ``SHIPPED_ADAPT_ROUNDS`` rounds of
+    adaptive importance sampling, the draws with a weight kept (``pruned``),
     written by ``msidm calibrate``'s code)."""
     path = Path(__file__).resolve().parent.parent / "presets" / f"{name}.posterior.json"
     if not path.exists():
