@@ -17,7 +17,9 @@ conditions are flat; ``check_draws`` simulates every draw (``draw_residuals``: a
 conditions as lanes of one batch-engine run) and reports the draws that violate one, with
 importance log-weights (exact log-posterior minus the normal's log-density) and their effective
 sample size; ``apply_check`` attaches the weights or rejects the violating draws (``msidm
-calibrate --draw-check``). NUTS on the exact posterior: ``calibrate.sampler``.
+calibrate --draw-check``). ``adapt`` corrects the draws by adaptive multiple importance sampling
+(``msidm calibrate --adapt N``; the shipped zhao2018 posterior); NUTS on the exact posterior:
+``calibrate.sampler``.
 
 ``Posterior`` holds the draws as parameter values with their names (and, for checked Laplace
 draws, their log-weights); ``save`` / ``load`` write and read a JSON file (``msidm calibrate``
@@ -33,8 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Posterior", "laplace", "adapt", "log_target", "save", "load", "preset_posterior", "posterior_designs", "FORMAT", "log_prior",
-           "draw_residuals", "check_draws", "weights_ess", "apply_check", "CHECK_MODES"]
+__all__ = ["Posterior", "laplace", "adapt", "log_target", "weighted_moments", "save", "load", "preset_posterior",
+           "posterior_designs", "FORMAT", "log_prior", "draw_residuals", "check_draws", "weights_ess", "apply_check",
+           "CHECK_MODES"]
 
 FORMAT = "msidm-posterior/1"
 
@@ -293,7 +296,8 @@ def apply_check(problem, post: Posterior, mode: str = "weights", log=None, resid
         f"weights' effective sample size {summary['weights_ess']:.1f} ({100 * summary['weights_ess_fraction']:.1f} %)")
     if summary["weights_ess_fraction"] < POOR_ESS_FRACTION:
         log("msidm calibrate: the Laplace normal is far from the exact posterior here (weights' effective sample "
-            f"size below {100 * POOR_ESS_FRACTION:.0f} %): --sampler nuts samples the exact one")
+            f"size below {100 * POOR_ESS_FRACTION:.0f} %): --adapt N corrects its draws, --sampler nuts samples "
+            "the exact one")
     keep = np.ones(post.n_draws, bool)
     if mode == "reject":
         keep = ~(chk["violating"] | chk["failed"])
@@ -357,15 +361,12 @@ def adapt(problem, post: Posterior, rounds: int = 4, *, residuals=None, inflate:
 
     theta, lw = weigh()
     history = [dict(round=0, draws=int(theta.shape[0]), weights_ess=weights_ess(lw))]
+    hinges = hinge_rows(problem)[0]
     for k in range(1, rounds + 1):
         ess = weights_ess(lw)
-        w = np.exp(lw)
-        w = w / w.sum()
-        mean = w @ theta
-        d = theta - mean
-        prev_cov = proposals[-1][1]
+        mean, wcov = weighted_moments(theta, lw)
         shrink = ess / (ess + dim)
-        cov = inflate * (shrink * (w[:, None] * d).T @ d + (1 - shrink) * prev_cov)
+        cov = inflate * (shrink * wcov + (1 - shrink) * proposals[-1][1])
         cov = (cov + cov.T) / 2 + 1e-12 * np.eye(dim)
         draws, redrawn = _truncated_normal(mean, cov, a, b, post.n_draws, seed + 7919 * k)
         res = simulate(np.exp(draws))
@@ -373,8 +374,7 @@ def adapt(problem, post: Posterior, rounds: int = 4, *, residuals=None, inflate:
         log_p.append(log_target(res, draws, post.lo, post.hi))
         proposals.append((mean, cov, 1.0 - float(redrawn)))
         theta, lw = weigh()
-        violating = float(np.mean(np.nan_to_num(res[:, hinge_rows(problem)[0]], nan=np.inf) > 0)) \
-            if hinge_rows(problem)[0] else 0.0
+        violating = float(np.mean(np.any(np.nan_to_num(res[:, hinges], nan=np.inf) > 0, axis=1))) if hinges else 0.0
         history.append(dict(round=k, draws=int(theta.shape[0]), weights_ess=weights_ess(lw),
                             new_violating_fraction=violating, new_failed_fraction=float(np.mean(~np.isfinite(log_p[-1])))))
         log(f"msidm calibrate: adaptive importance sampling, round {k}/{rounds}: {theta.shape[0]} draws, weights' "
