@@ -500,7 +500,7 @@ def _posterior_section(post) -> list:
              "Every band is over the draws that have a result (status not failed; "
              f"{100 * post['fractions']['failed_fraction']:.1f} % of the draw lanes failed): the median, the 50 % band "
              "[25 %, 75 %] and the 90 % band [5 %, 95 %]. It says how far the numbers move within what the paper's "
-             "results leave open (the posterior: the data's Jacobian at the optimum plus a prior of the documented "
+             "results leave open (the posterior: the data through the engine plus a prior of the documented "
              "ranges); a fitted number's spread is the fit's own tolerance together with the directions the data do "
              "not see, not a prediction (docs/calibration.md, \"What the bands mean\"). "
              f"{_pct(post['fractions']['steps_within_2sigma'])} meet both fitted 10 Hz steps within 2 σ "

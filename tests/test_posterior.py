@@ -67,7 +67,7 @@ def test_shipped_zhao2018_posterior_as_lanes():
     # 1000 Laplace draws and 10 rounds of adaptive importance sampling, those with a weight kept
     assert post.method == "laplace+amis" and set(post.names) == set(PARAMETERS)
     ess = [h["weights_ess"] for h in post.diagnostics["adaptation"]]
-    assert len(ess) == 11 and ess[0] < 20 and posterior.weights_ess(post.log_weights) > 250
+    assert len(ess) == 11 and ess[0] < 20 and posterior.weights_ess(post.log_weights) > 100
     assert post.diagnostics["pruned"]["mass_dropped"] < 1e-4 and post.n_draws == post.diagnostics["pruned"]["kept"]
     # the optimum is the preset's values; the three data directions pin the return permeability best
     assert post.optimum[post.names.index("coil.resistance")] == pytest.approx(float(base.coil.resistance), rel=1e-6)
@@ -155,8 +155,11 @@ def test_pruning_keeps_the_weighted_mass():
     post = posterior.preset_posterior("zhao2018")
     p = post.pruned(1e-3)
     d = p.diagnostics["pruned"]
-    assert d["of"] == post.n_draws and d["kept"] == p.n_draws <= post.n_draws and d["mass_dropped"] < 0.02
     w = post.weights()
+    keep = w >= 1e-3 * w.max()
+    assert d["of"] == post.n_draws and d["kept"] == p.n_draws == keep.sum() < post.n_draws
+    # each dropped draw weighs less than 1e-3 of the largest: the dropped mass is bounded by that
+    assert d["mass_dropped"] == pytest.approx(w[~keep].sum()) and d["mass_dropped"] <= (~keep).sum() * 1e-3 * w.max()
     np.testing.assert_allclose(p.weights(), w[w >= 1e-3 * w.max()] / w[w >= 1e-3 * w.max()].sum(), rtol=1e-12)
     plain = dataclasses.replace(post, log_weights=None)
     assert plain.pruned() is plain

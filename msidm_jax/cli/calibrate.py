@@ -51,9 +51,9 @@ def add_parser(sub):
                         "one-sided stick-slip condition, none skips the check (default weights)")
     c.add_argument("--adapt", type=non_negative_int, default=0, metavar="N",
                    help="with --sampler laplace and --draw-check weights: N rounds of adaptive importance sampling "
-                        "after the check, each a normal refitted to the weighted draws, drawn and weighed through the "
-                        "engine again (one check's cost each); the round with the largest effective sample size is "
-                        "kept (default 0)")
+                        "after the check: each round a normal refitted to the weighted draws and 1 x --draws new "
+                        "draws simulated (one check's cost); every draw is kept, weighed against the mixture of "
+                        "the proposals (default 0)")
     c.add_argument("--out", default="calibration", metavar="DIR", help="output folder (default ./calibration)")
     c.set_defaults(func=cmd_calibrate)
     return c
