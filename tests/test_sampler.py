@@ -10,7 +10,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import msidm_jax as mj
 from msidm_jax.calibrate import coverage, posterior, sampler
 from msidm_jax.calibrate import problem as cp
 from msidm_jax.cli import main

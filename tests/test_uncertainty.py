@@ -5,7 +5,6 @@ a posterior of identical draws against the single run, draws as lanes, and ``msi
 import dataclasses
 import json
 
-import jax
 import numpy as np
 import pytest
 
