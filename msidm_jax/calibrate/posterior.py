@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["Posterior", "laplace", "adapt", "log_target", "weighted_moments", "save", "load", "preset_posterior",
-           "posterior_designs", "FORMAT", "log_prior", "draw_residuals", "check_draws", "weights_ess", "apply_check",
-           "CHECK_MODES"]
+           "posterior_designs", "FORMAT", "log_prior", "draw_residuals", "residuals_program", "check_draws",
+           "weights_ess", "apply_check", "CHECK_MODES"]
 
 FORMAT = "msidm-posterior/1"
 
@@ -196,6 +196,12 @@ def draw_residuals(problem, draws):
     """(S, m) data residuals (``problem.data_residuals``' vector) of each of the (S, n) draws: every
     draw's target conditions as lanes of one batch-engine run (a trajectory target, if any, one
     draw after another through ``simulate``). A draw whose simulation fails has NaN residuals."""
+    return residuals_program(problem)(draws)
+
+
+def residuals_program(problem):
+    """``draw_residuals`` of ``problem`` as one callable, draws (S, n) -> (S, m), whose jitted
+    programs are traced and compiled once for every batch of the same size (``adapt``'s rounds)."""
     import jax
     import jax.numpy as jnp
 
@@ -203,27 +209,31 @@ def draw_residuals(problem, draws):
     from .._params import set_params
     from .problem import condition_residuals, trajectory_residuals, with_fitted
 
-    draws = np.asarray(draws, float)
-    s, n = draws.shape
     conds = problem.targets.conditions()
-    parts = []
-    if problem.targets.trajectory is not None:
-        run = jax.jit(lambda vs: jax.lax.map(lambda v: trajectory_residuals(problem, v), vs))
-        parts.append(np.asarray(run(jnp.asarray(draws))))
-    if conds:
-        c = len(conds)
+    c = len(conds)
+    trajectory = jax.jit(lambda vs: jax.lax.map(lambda v: trajectory_residuals(problem, v), vs))
 
-        def run(vs):
-            flat = jnp.repeat(vs, c, axis=0)  # lane k * c + i: draw k at condition i
-            d = with_fitted(broadcast_design(problem.base, s * c), problem.names, [flat[:, j] for j in range(n)])
-            d = set_params(d, **{"drive.current_max": jnp.tile(jnp.array([i for i, _ in conds]), s),
-                                 "drive.frequency": jnp.tile(jnp.array([f for _, f in conds]), s)})
-            r = simulate_batch(d, problem.n_cycles, n_transient=problem.n_transient, smooth=False)
-            r = jax.tree.map(lambda x: x.reshape((s, c) + x.shape[1:]), r)
-            return condition_residuals(problem, r)
+    @jax.jit
+    def at_conditions(vs):
+        s, n = vs.shape
+        flat = jnp.repeat(vs, c, axis=0)  # lane k * c + i: draw k at condition i
+        d = with_fitted(broadcast_design(problem.base, s * c), problem.names, [flat[:, j] for j in range(n)])
+        d = set_params(d, **{"drive.current_max": jnp.tile(jnp.array([i for i, _ in conds]), s),
+                             "drive.frequency": jnp.tile(jnp.array([f for _, f in conds]), s)})
+        r = simulate_batch(d, problem.n_cycles, n_transient=problem.n_transient, smooth=False)
+        r = jax.tree.map(lambda x: x.reshape((s, c) + x.shape[1:]), r)
+        return condition_residuals(problem, r)
 
-        parts.append(np.asarray(jax.jit(run)(jnp.asarray(draws))))
-    return np.concatenate(parts, axis=1)
+    def run(draws):
+        vs = jnp.asarray(np.asarray(draws, float))
+        parts = []
+        if problem.targets.trajectory is not None:
+            parts.append(np.asarray(trajectory(vs)))
+        if conds:
+            parts.append(np.asarray(at_conditions(vs)))
+        return np.concatenate(parts, axis=1)
+
+    return run
 
 
 def hinge_rows(problem):
@@ -333,14 +343,14 @@ def adapt(problem, post: Posterior, rounds: int = 4, *, residuals=None, inflate:
     proposal's by d / (ESS + d) when few draws carry the weight, d the number of values, and
     widened by ``inflate``), draws as many new ones inside the ranges and simulates them (one
     batch-engine run of their conditions, as the check: ``residuals_fn``, default
-    ``draw_residuals``); then every draw of every round is re-weighed against the mixture of all
+    ``residuals_program``, compiled once for all rounds); then every draw of every round is re-weighed against the mixture of all
     the proposals so far (each truncated normal normalized by its share inside the ranges), so no
     draw is wasted and a poor round cannot make a few weights explode. ``residuals``: the Laplace
     draws' residuals when already computed. Returns all the draws with their log-weights (method
     ``laplace+amis``; ``mean_log``/``cov_log`` the weighted moments, ``weighted_moments``), the effective sample size after
     each round in ``diagnostics["adaptation"]``. docs/calibration.md, "Adaptive importance sampling"."""
     log = log or (lambda *a: None)
-    simulate = residuals_fn or (lambda d: draw_residuals(problem, d))
+    simulate = residuals_fn or residuals_program(problem)  # one compiled program for every round
     if rounds < 1:
         raise ValueError(f"rounds = {rounds}: at least 1")
     a, b = np.log(post.lo), np.log(post.hi)
