@@ -179,8 +179,8 @@ plotting.savefig(sensitivity.plot(box_res, headless=False), FIG_DIR / "05_sobol_
 # %% [markdown]
 # Over the posterior the fitted values are correlated, and Sobol' indices need independent inputs:
 # the indices are taken over the posterior's whitened coordinates z1…z8 (the eigen-directions of
-# its covariance in log values, each a standard normal; the Laplace normal, not truncated to the
-# ranges). Each bar's label names the parameters that load on that direction (share of its squared
+# its covariance in log values, each a standard normal; the normal of the shipped posterior's
+# importance-weighted moments, not truncated to the ranges). Each bar's label names the parameters that load on that direction (share of its squared
 # length, sign). The small size runs only the 4 A, 10 Hz step and speed.
 
 # %%

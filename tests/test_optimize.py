@@ -361,6 +361,47 @@ def test_loss_simulates_each_distinct_metric_once(monkeypatch):
     assert not pm.at_own_drive(p, pm.Term("step", current=4.0, frequency=50.0))
 
 
+def test_drive_points_share_one_traced_simulation(monkeypatch):
+    """Without the validity run, the step terms at two drive points and a speed at one of them are one
+    simulation traced once (mapped over the points), and each value is its own point's."""
+    import tomllib
+    from types import SimpleNamespace
+
+    from msidm_jax.optimize import problem as pm
+
+    text = TINY.replace("[fidelity]", '[limits]\nvalidity = false\n[[constraint]]\nmetric = "step"\ncurrent = 0.4\n'
+                                      'min = 5e-7\n[[constraint]]\nmetric = "speed"\ncurrent = 4.0\nmin = 1e-5\n'
+                                      '[fidelity]')
+    p = op.parse_config(tomllib.loads(text), "t.toml")
+    traced = []
+
+    def fake_run(design, fidelity, *, track_tension=False):
+        traced.append(track_tension)
+        i, f = design.drive.current_max, design.drive.frequency
+        return SimpleNamespace(steady_step=i * 1e-6 + f * 1e-9)
+
+    monkeypatch.setattr(ob, "run", fake_run)
+    obj, con, ratios = pm.design_values(p, p.baseline, p.fidelity)
+    assert traced == [False] and ratios.shape == (0,)
+    f = float(p.baseline.drive.frequency)
+    np.testing.assert_allclose(obj, [4e-6 + f * 1e-9], rtol=1e-12)
+    np.testing.assert_allclose(con, [0.4e-6 + f * 1e-9, (4e-6 + f * 1e-9) * f], rtol=1e-12)
+
+
+def test_mapped_drive_points_are_the_single_runs():
+    """The mapped simulation of two drive points gives each point's step as a run of its own."""
+    import tomllib
+
+    from msidm_jax.optimize import problem as pm
+
+    text = TINY.replace("[fidelity]", '[limits]\nvalidity = false\n[[constraint]]\nmetric = "step"\ncurrent = 0.4\n'
+                                      'min = 5e-7\n[fidelity]')
+    p = op.parse_config(tomllib.loads(text), "t.toml")
+    obj, con, _ = jax.jit(lambda d: pm.design_values(p, d, p.fidelity))(p.baseline)
+    single = jax.jit(lambda d: jnp.stack([ob.steady_step(d, i, fidelity=p.fidelity) for i in (4.0, 0.4)]))(p.baseline)
+    np.testing.assert_allclose([float(obj[0]), float(con[0])], np.asarray(single), rtol=1e-9)
+
+
 def test_as_built_keeps_the_wire_that_meets_more(monkeypatch):
     """The verified design is whichever IEC wire around the optimizer's diameter breaks fewer constraints
     and limits, then has the lower verified loss."""

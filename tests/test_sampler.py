@@ -54,6 +54,26 @@ def test_nuts_chains_recover_a_correlated_normal():
     np.testing.assert_allclose(np.cov(flat.T), cov, atol=4 * np.sqrt(2 / ess) * np.max(np.diag(cov)))
 
 
+def test_nuts_step_is_traced_once_through_warmup_and_draws():
+    """The NUTS step is compiled once per run: the step sizes of dual averaging and the kept one
+    (weakly and strongly typed scalars) must not each trace it again (9 s of compile each on the
+    simulator's gradient). Counted by the traces of the log-density."""
+    needs_uq()
+    traces = []
+
+    def f(z):
+        traces.append(1)
+        return -0.5 * jnp.sum(z ** 2)
+
+    def count(**kw):
+        traces.clear()
+        sampler.run_chains(sampler.forward_mode(f), np.zeros((kw.pop("chains"), 2)), seed=0, **kw)
+        return len(traces)
+
+    # draws only (one step size) against two chains with a warm-up: the same traces
+    assert count(chains=1, warmup=0, draws=2) == count(chains=2, warmup=4, draws=3)
+
+
 def _linear_case(shift=0.0, n_draws=4000):
     """A posterior whose exact log-density is the Laplace normal's (linear residuals, the normal
     centred on the exact mode), or that normal shifted by ``shift`` posterior sigmas."""

@@ -129,14 +129,16 @@ def run_chains(logdensity, z_starts, *, draws: int, warmup: int, seed: int = 0, 
         state = init(jnp.asarray(z_starts[c]))
         info["gradient_evaluations"] += 1
         da = da_init(INITIAL_STEP_SIZE)
-        step_size = INITIAL_STEP_SIZE
+        step_size = np.float64(INITIAL_STEP_SIZE)
         for k, key in enumerate(jax.random.split(keys[c], warmup + draws)):
             if k < warmup:
-                state, (acc, div, nsteps) = step(key, state, jnp.exp(da.log_step_size))
+                # a numpy float64 every time: dual averaging's first step size is weakly typed, its later
+                # ones and da_final's are not, and each type would compile the NUTS step again (9 s each)
+                state, (acc, div, nsteps) = step(key, state, np.float64(jnp.exp(da.log_step_size)))
                 da = da_update(da, acc)
                 info["warmup_divergences"][c] += int(div)
                 if k == warmup - 1:
-                    step_size = float(da_final(da))
+                    step_size = np.float64(da_final(da))
             else:
                 state, (acc, div, nsteps) = step(key, state, step_size)
                 j = k - warmup

@@ -417,23 +417,59 @@ def penalty(term: Term, value):
     return term.weight * p
 
 
+# metrics that are one simulation's steady step at a drive point: the design's terms of these kinds
+# share one traced simulation (``design_values``)
+RUN_METRICS = ("step", "speed", "resolution")
+
+
+def _run_drive(term: Term):
+    """(current, frequency) of a RUN_METRICS term's simulation (None: the design's own)."""
+    if term.metric == "resolution" and term.current is None:
+        return ob.PAPER_CURRENTS[0], term.frequency   # step_resolution's default current
+    return term.current, term.frequency
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
 def design_values(problem: Problem, design, fidelity):
-    """(objective values, constraint values, limit ratios) of one design at a fidelity: one
-    simulation per distinct metric. The validity limits' run (the design's own drive, rod force
-    tracked) also gives the step there; a constraint on an objective's metric reuses its value."""
+    """(objective values, constraint values, limit ratios) of one design at a fidelity. The validity
+    limits' run (the design's own drive, the rod force tracked) gives the step there too; the other
+    distinct drive points of the step, speed and resolution terms are runs of one simulation mapped
+    over them (``lax.map``: traced and compiled once, each run the one it would be alone; with one
+    point, that simulation itself). A constraint on an objective's metric reuses its value; the
+    other metrics run as ``metric_value``."""
     ratios, own_step = jnp.zeros((0,)), None
     if problem.validity:
         sim = ob.run(design, fidelity, track_tension=True)
         ratios, own_step = ob.limit_ratios(design, sim, problem.validity), sim.steady_step
+
+    def own(term):
+        return own_step is not None and term.metric != "resolution" and at_own_drive(problem, term)
+
+    terms = list(problem.objectives) + list(problem.constraints)
+    drives = list(dict.fromkeys(_run_drive(t) for t in terms if t.metric in RUN_METRICS and not own(t)))
+    steps = None
+    if len(drives) == 1:
+        steps = jnp.reshape(ob.run(ob.at_drive(design, *drives[0]), fidelity).steady_step, (1,))
+    elif drives:
+        steps = jax.lax.map(lambda d: ob.run(d, fidelity).steady_step,
+                            _stack([ob.at_drive(design, c, f) for c, f in drives]))
     cache = {}
 
     def value(term):
+        if term.metric in RUN_METRICS:
+            if own(term):
+                step, frequency = own_step, design.drive.frequency
+            else:
+                drive = _run_drive(term)
+                step = steps[drives.index(drive)]
+                frequency = design.drive.frequency if drive[1] is None else drive[1]
+            return jnp.asarray(step * frequency if term.metric == "speed" else step, dtype=float)
         key = _term_key(term)
         if key not in cache:
-            if own_step is not None and term.metric in ("step", "speed") and at_own_drive(problem, term):
-                cache[key] = own_step if term.metric == "step" else own_step * design.drive.frequency
-            else:
-                cache[key] = metric_value(term, design, fidelity, problem.amplifier_current)
+            cache[key] = metric_value(term, design, fidelity, problem.amplifier_current)
         return jnp.asarray(cache[key], dtype=float)
 
     obj = [value(t) for t in problem.objectives]
