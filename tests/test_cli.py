@@ -383,6 +383,11 @@ def test_optimize_outcome():
     assert outcome({"optimized": [point([])]}) == (EXIT_OK, None)
     code, why = outcome({"optimized": [point([True, False]), point([False, True])]})
     assert code == EXIT_CARE and "c0" in why and "c1" in why and "maximize" not in why
+    # an enforced validity limit broken on a verified design needs care too, constraints met or not
+    # (robust problem (a)'s optimum met both chance constraints at 1.24x the coil's current density)
+    code, why = outcome({"optimized": [{**point([True]), "limits": {"broken": ["coil_current_density"]}}]})
+    assert code == EXIT_CARE and "validity limit(s) broken" in why and "coil_current_density" in why
+    assert outcome({"optimized": [{**point([True]), "limits": {"broken": []}}]}) == (EXIT_OK, None)
 
 
 def _report(**change):

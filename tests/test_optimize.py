@@ -189,11 +189,16 @@ def test_cli_optimize_end_to_end(tmp_path, capsys):
     cfg.write_text(PARETO)
     out = tmp_path / "out"
     rc = cli.main(["optimize", str(cfg), "--out", str(out), "--quiet"])
-    assert rc == 0
     files = set(os.listdir(out))
     assert {"summary.json", "parameters.csv", "metrics.md", "history.csv", "history.png", "pareto.csv",
             "pareto.png"} <= files
     s = json.loads((out / "summary.json").read_text())
+    # three Adam steps do not bring the designs back inside every enforced validity limit (more turns
+    # of the paper preset's wire overfill the coil window): the run says so, exit 5 (README)
+    broken = sorted({n for o in s["optimized"] for n in o["limits"]["broken"]})
+    assert rc == (5 if broken else 0), (rc, broken)
+    err = capsys.readouterr().err
+    assert all(n in err for n in broken), err
     assert [o["weights"][0] for o in s["optimized"]] == [0.0, 1.0]
     base, opt = s["baseline"], s["optimized"][1]
     label = "maximize step at 4 A"

@@ -23,18 +23,22 @@ def add_parser(sub):
 
 
 def outcome(summary):
-    """(exit code, reason) for a finished optimization: 5 if a constraint is not met on a verified
-    design (each Pareto point counts), else 0."""
-    unmet = []
+    """(exit code, reason) for a finished optimization: 5 if a constraint is not met, or an enforced
+    validity limit is broken, on a verified design (each Pareto point counts), else 0."""
+    unmet, broken = [], []
     for o in summary["optimized"]:
         met = o["constraints_met"]
         labels = list(o["terms"])[len(o["terms"]) - len(met):]  # the terms: objectives, then constraints
         if len(labels) != len(met):  # labels repeated: the terms dict merged them
             labels = [f"constraint {j + 1}" for j in range(len(met))]
         unmet += [label for label, ok in zip(labels, met) if not ok]
+        broken += list(o.get("limits", {}).get("broken", ()))
+    why = []
     if unmet:
-        return EXIT_CARE, "constraint(s) not met on the verified design: " + "; ".join(dict.fromkeys(unmet))
-    return EXIT_OK, None
+        why.append("constraint(s) not met on the verified design: " + "; ".join(dict.fromkeys(unmet)))
+    if broken:
+        why.append("validity limit(s) broken on the verified design: " + ", ".join(dict.fromkeys(broken)))
+    return (EXIT_CARE, "; ".join(why)) if why else (EXIT_OK, None)
 
 
 def cmd_optimize(args):
