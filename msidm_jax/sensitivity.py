@@ -14,7 +14,8 @@ Two input spaces:
   correlated (a normal in their logs with a full covariance), so the indices are taken over its
   *whitened* coordinates: log(values) = mean_log + sum_j sqrt(lambda_j) z_j v_j with (lambda_j, v_j)
   the eigenpairs of cov_log and z_j independent standard normals. This is exact for the normal of
-  mean_log and cov_log (a Laplace posterior's; an importance-corrected one's weighted moments) (no truncation to the ranges: truncation would make the z_j dependent). Each direction's
+  mean_log and cov_log (a Laplace posterior's, or an importance-corrected one's weighted moments),
+  not truncated to the ranges (truncation would make the z_j dependent). Each direction's
   loadings say which parameters it moves; ``posterior_sensitivity`` also reports, per parameter,
   the correlation ratio Var(E[Y | theta_i]) / Var(Y) of the posterior sample (a first-order effect
   that keeps the correlations) and the directions' ST shared out by their squared loadings.
@@ -609,7 +610,9 @@ def posterior_sensitivity(design, post, n: int, *, drive_points=DRIVE_POINTS, st
                     drive_points=[list(p) for p in drive_points], stall_drive_points=[list(p) for p in stall_points])
     info = dict(parameters=list(names), mean_log=[float(v) for v in post.mean_log],
                 sd_log=[float(v) for v in np.sqrt(np.diag(post.cov_log))], directions=directions,
-                source=post.source, method=f"whitened coordinates of the posterior's normal (its mean_log and cov_log; posterior method {post.method}), untruncated",
+                source=post.source,
+                method=f"whitened coordinates of the posterior's normal (its mean_log and cov_log; posterior "
+                       f"method {post.method}), untruncated",
                 status_counts=_counts(res["status"]), stall_status_counts=_counts(res["stall_status"]),
                 solver_steps=res["solver_steps"],
                 outside_ranges=float(np.mean(np.any((draws < post.lo) | (draws > post.hi), axis=1))))
