@@ -568,7 +568,6 @@ def posterior_sensitivity(design, post, n: int, *, drive_points=DRIVE_POINTS, st
     import jax
     import jax.numpy as jnp
 
-    from ._engine import broadcast_design
     from ._params import set_params
     from .calibrate.posterior import posterior_designs
 
