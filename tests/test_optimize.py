@@ -366,6 +366,11 @@ def test_loss_simulates_each_distinct_metric_once(monkeypatch):
     assert not pm.at_own_drive(p, pm.Term("step", current=4.0, frequency=50.0))
 
 
+# TINY without the validity run, with a constraint at 0.4 A: two drive points besides the own one
+TWO_DRIVES = TINY.replace("[fidelity]", '[limits]\nvalidity = false\n[[constraint]]\nmetric = "step"\ncurrent = 0.4\n'
+                                        'min = 5e-7\n[fidelity]')
+
+
 def test_drive_points_share_one_traced_simulation(monkeypatch):
     """Without the validity run, the step terms at two drive points and a speed at one of them are one
     simulation traced once (mapped over the points), and each value is its own point's."""
@@ -374,9 +379,7 @@ def test_drive_points_share_one_traced_simulation(monkeypatch):
 
     from msidm_jax.optimize import problem as pm
 
-    text = TINY.replace("[fidelity]", '[limits]\nvalidity = false\n[[constraint]]\nmetric = "step"\ncurrent = 0.4\n'
-                                      'min = 5e-7\n[[constraint]]\nmetric = "speed"\ncurrent = 4.0\nmin = 1e-5\n'
-                                      '[fidelity]')
+    text = TWO_DRIVES.replace("[fidelity]", '[[constraint]]\nmetric = "speed"\ncurrent = 4.0\nmin = 1e-5\n[fidelity]')
     p = op.parse_config(tomllib.loads(text), "t.toml")
     traced = []
 
@@ -399,9 +402,7 @@ def test_mapped_drive_points_are_the_single_runs():
 
     from msidm_jax.optimize import problem as pm
 
-    text = TINY.replace("[fidelity]", '[limits]\nvalidity = false\n[[constraint]]\nmetric = "step"\ncurrent = 0.4\n'
-                                      'min = 5e-7\n[fidelity]')
-    p = op.parse_config(tomllib.loads(text), "t.toml")
+    p = op.parse_config(tomllib.loads(TWO_DRIVES), "t.toml")
     obj, con, _ = jax.jit(lambda d: pm.design_values(p, d, p.fidelity))(p.baseline)
     single = jax.jit(lambda d: jnp.stack([ob.steady_step(d, i, fidelity=p.fidelity) for i in (4.0, 0.4)]))(p.baseline)
     np.testing.assert_allclose([float(obj[0]), float(con[0])], np.asarray(single), rtol=1e-9)

@@ -429,10 +429,6 @@ def _run_drive(term: Term):
     return term.current, term.frequency
 
 
-def _stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
-
-
 def design_values(problem: Problem, design, fidelity):
     """(objective values, constraint values, limit ratios) of one design at a fidelity. The validity
     limits' run (the design's own drive, the rod force tracked) gives the step there too; the other
@@ -455,7 +451,7 @@ def design_values(problem: Problem, design, fidelity):
         steps = jnp.reshape(ob.run(ob.at_drive(design, *drives[0]), fidelity).steady_step, (1,))
     elif drives:
         steps = jax.lax.map(lambda d: ob.run(d, fidelity).steady_step,
-                            _stack([ob.at_drive(design, c, f) for c, f in drives]))
+                            ob.stack_designs([ob.at_drive(design, c, f) for c, f in drives]))
     cache = {}
 
     def value(term):
