@@ -464,6 +464,9 @@ def simulate_batch(design, n_cycles: int, *, lane_cycles=None, n_transient: int 
         raise ValueError(f"n_cycles = {n_cycles} must exceed n_transient = {n_transient}")
     if smooth is None:
         smooth = uses_smooth_velocity(design)
+    # numpy leaves (set_params keeps the arrays it is given) as JAX arrays: the loop indexes every
+    # leaf by the traced lane numbers, which a numpy array refuses outside jit
+    design = jax.tree.map(jnp.asarray, design)
     n_var = int(jnp.shape(design.drive.frequency)[0])
     if lane_cycles is None:
         lane_cycles = jnp.full((n_var,), n_cycles)

@@ -159,3 +159,18 @@ def test_engine_inputs_are_the_engines_per_variant_values():
     np.testing.assert_allclose(inp["t0"], 0.999 / inp["drive.frequency"], rtol=1e-15)
     assert inp["total"].tolist() == [12.0] * 3
     np.testing.assert_array_equal(inp["atol"], [1e-12, 1e-8, 1e-12, 1e-8, 1e-12, 1e-12, 1e-4])
+
+
+def test_numpy_leaves_run_outside_jit():
+    """A batch built the way the README shows (broadcast_design, then set_params with numpy arrays)
+    runs through simulate_batch without jit: the loop indexes every leaf by traced lane numbers, which
+    a numpy leaf refused (TracerArrayConversionError) until simulate_batch took its leaves as JAX
+    arrays; the result is that of the same batch with JAX leaves."""
+    currents = np.linspace(0.4, 4.0, 8)
+    batch = mj.broadcast_design(mj.preset(), currents.size)
+    as_numpy = mj.set_params(batch, **{"drive.current_max": currents})
+    assert isinstance(as_numpy.drive.current_max, np.ndarray)
+    as_jax = mj.set_params(batch, **{"drive.current_max": jnp.asarray(currents)})
+    got, ref = (mj.simulate_batch(d, 3, n_transient=1) for d in (as_numpy, as_jax))
+    np.testing.assert_array_equal(np.asarray(got.steady_step), np.asarray(ref.steady_step))
+    assert np.all(np.asarray(got.status) == 0) and np.all(np.diff(np.asarray(got.steady_step)) > 0)

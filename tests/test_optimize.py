@@ -423,3 +423,44 @@ def test_as_built_keeps_the_wire_that_meets_more(monkeypatch):
     assert float(rn.pick_built(p, d, [1.0], log=None).winding.wire_diameter) == float(hi.winding.wire_diameter)
     scores[float(lo.winding.wire_diameter)] = (0, -20.0)
     assert float(rn.pick_built(p, d, [1.0], log=None).winding.wire_diameter) == float(lo.winding.wire_diameter)
+
+
+def test_elastoplastic_problem_a_starts_from_the_heldout_fit():
+    """configs/optimize/a_finest_resolution_elastoplastic.toml copies the held-out validation's
+    elasto-plastic fit (docs/heldout/heldout.json) into its baseline: each value to the 6 digits
+    written, the bristle damping ratio as sigma1 / (2 sqrt(sigma0 M)) at the fit's 1.33 kg slider."""
+    p = op.load_config(os.path.join(ROOT, "configs", "optimize", "a_finest_resolution_elastoplastic.toml"))
+    assert p.baseline.friction.model == "elastoplastic"
+    fit = json.loads(open(os.path.join(ROOT, "docs", "heldout", "heldout.json")).read())["option_sets"]["elastoplastic"]
+    values = {f["name"]: f["value"] for f in fit["fitted"]}
+    for name, value in values.items():
+        if name in ("coil.resistance", "friction.bristle_damping_ratio"):
+            continue  # the winding sets the resistance; the ratio is checked below
+        assert float(mj.get_param(p.baseline, name)) == pytest.approx(value, rel=1e-5), name
+    sigma1 = float(p.baseline.friction.bristle_damping)
+    ratio = sigma1 / (2 * math.sqrt(values["friction.bristle_stiffness"] * 1.33))
+    assert ratio == pytest.approx(values["friction.bristle_damping_ratio"], rel=1e-5)
+
+
+def test_build_sheet_shows_the_return_path_the_problem_varies():
+    """The build sheet gives the gap per rod end where a problem varies it (coil.return_path =
+    geometry) and the effective permeability where it varies that; a row no design has is left out."""
+    import collections
+
+    from msidm_jax.optimize.report import build_sheet
+
+    def entry(par):
+        return dict(parameters=par, coil=collections.defaultdict(float), metrics=collections.defaultdict(float),
+                    limits=dict(rows=[], active=[], broken=[]))
+
+    geometry = op.load_config(os.path.join(ROOT, "configs", "optimize", "b_target_step_lowest_current_geometry.toml"))
+    assert geometry.baseline.coil.return_path == "geometry"
+    sheet = "\n".join(build_sheet(geometry, dict(baseline=entry({"housing.gap": 0.387e-3}),
+                                                 optimized=[entry({"housing.gap": 31.6e-6})])))
+    assert "| air gap per rod end (um; coil.return_path = geometry) | 387 | 32 |" in sheet
+    assert "return-path permeability" not in sheet
+    effective = op.load_config(os.path.join(ROOT, "configs", "optimize", "b_target_step_lowest_current.toml"))
+    par = {"coil.return_permeability": 32.5, "coil.field_area": 157e-6}
+    sheet = "\n".join(build_sheet(effective, dict(baseline=entry(par), optimized=[entry(par)])))
+    assert "| return-path permeability / flux-path area (mm^2) | 32.5 / 157 | 32.5 / 157 |" in sheet
+    assert "air gap" not in sheet

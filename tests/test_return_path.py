@@ -96,6 +96,10 @@ def test_bad_return_path_is_refused():
     with pytest.raises(mj.ParameterError, match="housing.inner_diameter"):
         mj.set_params(mj.Design(), **GEOMETRY, **{"housing.inner_diameter": 7e-3})
     mj.set_params(mj.Design(), **{"housing.inner_diameter": 7e-3})  # only the geometric return path needs it
+    # coil.field_area spreads the flux of the effective path only: the geometric one takes a rod wider
+    with pytest.raises(mj.ParameterError, match="coil.field_area"):
+        mj.set_params(mj.Design(), **{"rod.area": 2e-4})
+    assert float(mj.set_params(mj.Design(), **GEOMETRY, **{"rod.area": 2e-4}).rod.area) == 2e-4
 
 
 def flux_linkage(i, design):

@@ -145,6 +145,8 @@ def _sheet(entry, amplifier):
         "return-path permeability / flux-path area (mm^2)":
             f"{par['coil.return_permeability']:.3g} / {par['coil.field_area'] * 1e6:.0f}"
             if "coil.return_permeability" in par and "coil.field_area" in par else "",
+        "air gap per rod end (um; coil.return_path = geometry)": f"{par['housing.gap'] * 1e6:.0f}"
+        if "housing.gap" in par else "",
         "prestress stiffness (N/m)": f"{par['mechanics.prestress_stiffness']:.3g}"
         if "mechanics.prestress_stiffness" in par else "",
         "winding outer diameter / slider outer diameter (mm)": f"{mm(c['outer_diameter'])} / {mm(c['slider_outer_diameter'])}",
@@ -177,7 +179,8 @@ def build_sheet(problem, summary):
                             if len(summary["optimized"]) > 1 else ["optimized (as built)"])
     lines = ["## Build sheet", "", "| | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
     for row in sheets[0]:
-        lines.append(f"| {row} | " + " | ".join(sh[row] for sh in sheets) + " |")
+        if any(sh[row] for sh in sheets):  # a row no design of this problem has (the other return path's) is left out
+            lines.append(f"| {row} | " + " | ".join(sh[row] for sh in sheets) + " |")
     return lines + ["", "## All quantities", ""]
 
 
