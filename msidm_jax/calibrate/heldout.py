@@ -35,6 +35,7 @@ OPTION_SETS = {
     "elastoplastic": {"friction.model": "elastoplastic"},
     "return_path_geometry": {"coil.return_path": "geometry"},
     "eddy_lumped": {"coil.eddy": "lumped"},
+    "eddy_rod": {"coil.eddy": "lumped", "housing.conductivity": 0.0},  # the rod's eddy currents alone: the lower bound
     "magnetoelastic": {"material.coupling": "magnetoelastic"},
 }
 
