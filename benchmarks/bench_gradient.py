@@ -6,8 +6,11 @@ Both sides compute the same objective, the steady step of a batch of designs (vm
 optimizer's fidelity (3 cycles, 1 sample per cycle, rtol 1e-8), jitted and compiled before timing.
 The gradient is with respect to all of objectives.DESIGN_PARAMETERS (17 parameters), by reverse
 mode (diffrax.RecursiveCheckpointAdjoint, default and explicit checkpoint counts) and by forward
-mode (diffrax.ForwardMode + jax.jacfwd). Timings are interleaved (forward, then each gradient, in
-every repeat) and the medians reported, so a noisy shared machine affects all sides alike.
+mode (diffrax.ForwardMode + jax.jacfwd). Beside them, the batch engine's path (simulate_batch, the
+calibration's and NUTS's): its forward run and its forward-mode gradient (jax.jacfwd over 17
+tangents, each moving one parameter in every design at once), at the same rtol; its ratios are
+printed against both forward runs. Timings are interleaved (each function in turn, in every
+repeat) and the medians reported, so a noisy shared machine affects all sides alike.
 """
 
 from __future__ import annotations
@@ -49,18 +52,32 @@ def main(argv=None):
     for label, f in variants:
         fns[f"gradient: {label}"] = jax.jit(lambda d, f=f: ob.batched_value_and_grad(ob.steady_step, d, names, fidelity=f))
 
+    # the engine: the same steady step as a function of 17 relative changes shared by the batch
+    base_values = {n: mj.get_param(designs, n) for n in names}
+
+    def engine_step(u):
+        d = mj.set_params(designs, **{n: base_values[n] * (1.0 + u[i]) for i, n in enumerate(names)})
+        return mj.simulate_batch(d, args.cycles, n_transient=fid.n_transient,
+                                 settings=mj.EngineSettings(rtol=fid.rtol)).steady_step
+
+    u0 = np.zeros(len(names))
+    fns["engine forward"] = jax.jit(engine_step)
+    fns["engine gradient: forward mode (jacfwd)"] = jax.jit(jax.jacfwd(engine_step))
+    inputs = {k: (u0 if k.startswith("engine") else designs) for k in fns}
+
     compile_s, times = {}, {k: [] for k in fns}
     for k, f in fns.items():
         t0 = time.perf_counter()
-        jax.block_until_ready(f(designs))
+        jax.block_until_ready(f(inputs[k]))
         compile_s[k] = time.perf_counter() - t0
     for _ in range(args.repeats):
         for k, f in fns.items():
             t0 = time.perf_counter()
-            jax.block_until_ready(f(designs))
+            jax.block_until_ready(f(inputs[k]))
             times[k].append(time.perf_counter() - t0)
 
     t_fwd = float(np.median(times["forward simulation"]))
+    t_eng = float(np.median(times["engine forward"]))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} "
           f"({jax.default_backend()}); batch {args.batch} designs, {args.cycles} cycles, {len(names)} parameters, "
           f"median of {args.repeats}")
@@ -78,8 +95,14 @@ def main(argv=None):
             v, g = f(designs)
             np.testing.assert_allclose(np.asarray(v), np.asarray(ref), rtol=1e-5)  # same solve; jvp/vjp round differently
             assert all(np.all(np.isfinite(np.asarray(x))) for x in g.values())
+    # the engine's step is the same quantity by another integrator (its accuracy bar: max(1 %, 10 nm))
+    np.testing.assert_allclose(np.asarray(fns["engine forward"](u0)), np.asarray(ref), rtol=1e-2, atol=1e-8)
+    assert np.all(np.isfinite(np.asarray(fns["engine gradient: forward mode (jacfwd)"](u0))))
 
+    t_eng_grad = float(np.median(times["engine gradient: forward mode (jacfwd)"]))
     print(f"RATIO gradient/forward = {best[1]:.2f}x ({best[0].removeprefix('gradient: ')}); target <= 5x")
+    print(f"engine: gradient / its own forward run = {t_eng_grad / t_eng:.2f}x; gradient / the diffrax forward run "
+          f"= {t_eng_grad / t_fwd:.2f}x")
     return 0
 
 
