@@ -279,9 +279,9 @@ def _record(rec, line, y5, t_stop, period, c_, at_rest_stop, at_check_stop):
     lanes = jnp.arange(y5.shape[1])[None, :]
     col = jnp.where(at_rest_stop, c_, n_cols)[None, :]
     values = jnp.concatenate([y5[_RECORDED[_AT_REST[:-1]]], (d_max - d_min)[None]])
-    rec = rec.at[_REST_ROWS[:, None], lanes, col].set(values, mode="drop", unique_indices=True)
+    rec = rec.at[_REST_ROWS[:, None], lanes, col].set(values, mode="drop")
     col_check = jnp.where(at_check_stop, c_ + 1, n_cols)
-    rec = rec.at[_REC.x_check, lanes[0], col_check].set(y5[_ROW.x], mode="drop", unique_indices=True)
+    rec = rec.at[_REC.x_check, lanes[0], col_check].set(y5[_ROW.x], mode="drop")
     x = y5[_ROW.x]
     zero = jnp.zeros_like(x)
     new = (x, t_stop, (x - x_start) / period, zero, zero)
