@@ -33,14 +33,10 @@ def main(argv=None):
     if not all(0.0 < f <= 1.0 for f in args.fractions):
         ap.error(f"--fractions {args.fractions}: each must be in (0, 1]")
     sigma = float(mj.Design().housing.conductivity)
-    names = []
-    for f in args.fractions:
-        name = f"eddy_wall_{f:g}"
-        heldout.OPTION_SETS[name] = {"coil.eddy": "lumped", "housing.conductivity": f * sigma}
-        names.append(name)
+    sets = {f"eddy_wall_{f:g}": {"coil.eddy": "lumped", "housing.conductivity": f * sigma} for f in args.fractions}
     settings = dataclasses.replace(heldout.FULL, sensor=False, regime_models=())
-    report = heldout.run_heldout(args.out, option_sets=names, settings=settings)
-    for name in names:
+    report = heldout.run_heldout(args.out, option_sets=sets, settings=settings)
+    for name in sets:
         r = report["option_sets"][name]
         p = r["predictions"]
         print(f"{name}: residuals {', '.join(f'{x:+.2f}' for x in r['residuals_sigma'])} sigma, "

@@ -117,10 +117,10 @@ def test_quick_validate_run_predicts_and_marks_fitted_and_predicted(tmp_path, ca
     assert "staircase frequency" in capsys.readouterr().out
 
 
-def test_eddy_wall_scan_checks_its_fractions_and_registers_one_option_set_each(monkeypatch, tmp_path):
+def test_eddy_wall_scan_checks_its_fractions_and_passes_one_option_set_each(monkeypatch, tmp_path):
     """sweeps/heldout_eddy_wall.py: a share outside (0, 1] is refused at parse (exit 2); each share
-    becomes a lumped-eddy option set with the steel's conductivity scaled (the fits themselves are
-    the script's run, docs/calibration.md)."""
+    becomes a lumped-eddy option set with the steel's conductivity scaled, handed to run_heldout
+    (the fits themselves are the script's run, docs/calibration.md)."""
     import runpy
     from pathlib import Path
 
@@ -132,14 +132,15 @@ def test_eddy_wall_scan_checks_its_fractions_and_registers_one_option_set_each(m
     seen = {}
 
     def fake_run(out, option_sets, settings):  # what the script asks of run_heldout, without the fits
-        seen.update(sets={n: heldout.OPTION_SETS[n] for n in option_sets}, settings=settings)
+        seen.update(sets=dict(option_sets), settings=settings)
         entry = dict(residuals_sigma=[0.0, 0.0], predictions=dict(staircase_120Hz=dict(index=1.0),
                                                                   staircase_20Hz=dict(index=0.8)))
         return dict(option_sets={n: entry for n in option_sets})
 
-    monkeypatch.setattr(heldout, "OPTION_SETS", dict(heldout.OPTION_SETS))
+    registry = dict(heldout.OPTION_SETS)
     monkeypatch.setattr(heldout, "run_heldout", fake_run)
     assert scan["main"](["--fractions", "0.25", "--out", str(tmp_path)]) == 0
     sigma = float(mj.Design().housing.conductivity)
     assert seen["sets"] == {"eddy_wall_0.25": {"coil.eddy": "lumped", "housing.conductivity": 0.25 * sigma}}
     assert not seen["settings"].sensor and seen["settings"].regime_models == ()
+    assert heldout.OPTION_SETS == registry  # the shipped option sets are left as they are

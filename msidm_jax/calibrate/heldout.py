@@ -382,7 +382,9 @@ def plot_sensor(path_traces, path_index, study, traces):
 
 def run_heldout(out_dir, *, option_sets=None, settings: Settings = FULL, seed: int = 0, log=print) -> dict:
     """Fit each option set to the two 10 Hz steps, predict, and write heldout.md / heldout.json
-    (with the sensor study's figures and the smallest step's regime where ``settings`` asks)."""
+    (with the sensor study's figures and the smallest step's regime where ``settings`` asks).
+    ``option_sets``: names of ``OPTION_SETS`` (default all), or a {name: overrides} mapping of
+    option sets of one's own."""
     import jax
 
     from .._params import preset
@@ -393,11 +395,13 @@ def run_heldout(out_dir, *, option_sets=None, settings: Settings = FULL, seed: i
     names = ("heldout.md", "heldout.json") + (("sensor_traces.png", "sensor_bandwidth.png") if settings.sensor else ())
     for name in names:
         check_writable(out / name, make_parents=True)
-    option_sets = list(OPTION_SETS) if option_sets is None else list(option_sets)
+    if option_sets is None:
+        option_sets = OPTION_SETS
+    elif not isinstance(option_sets, dict):
+        option_sets = {name: OPTION_SETS[name] for name in option_sets}
     t0 = time.perf_counter()
     report = dict(settings=dataclasses.asdict(settings), option_sets={}, seed=seed)
-    for name in option_sets:
-        overrides = OPTION_SETS[name]
+    for name, overrides in option_sets.items():
         problem = heldout_problem(overrides, settings)
         log(f"msidm validate: {name}: fitting {len(problem.parameters)} values to the two 10 Hz steps")
         res = fit(problem, starts=settings.starts, seed=seed, max_steps=settings.max_steps, log=log)
