@@ -11,6 +11,11 @@ calibration's and NUTS's): its forward run and its forward-mode gradient (jax.ja
 tangents, each moving one parameter in every design at once), at the same rtol; its ratios are
 printed against both forward runs. Timings are interleaved (each function in turn, in every
 repeat) and the medians reported, so a noisy shared machine affects all sides alike.
+
+``--processes K`` runs the whole measurement in K fresh processes one after another and prints each
+one's ratios and their median: on the shared 2-core machine the gradients' times are bimodal from
+one process to the next (the same code, 0.42 s or 0.70-0.88 s for diffrax's reverse mode, the
+forward run unchanged; docs/sweeps.md), so one process's ratio is one draw of that spread.
 """
 
 from __future__ import annotations
@@ -18,6 +23,9 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import re
+import subprocess
+import sys
 import time
 
 import jax
@@ -36,7 +44,11 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--cycles", type=int, default=3)
     ap.add_argument("--checkpoints", type=int, nargs="*", default=[4096, 8192])
+    ap.add_argument("--processes", type=int, default=1,
+                    help="run the measurement in this many fresh processes, one after another (default 1)")
     args = ap.parse_args(argv)
+    if args.processes > 1:
+        return _over_processes(args, argv if argv is not None else sys.argv[1:])
 
     base = mj.preset("paper")
     designs = ob.stack_designs([
@@ -103,6 +115,42 @@ def main(argv=None):
     print(f"RATIO gradient/forward = {best[1]:.2f}x ({best[0].removeprefix('gradient: ')}); target <= 5x")
     print(f"engine: gradient / its own forward run = {t_eng_grad / t_eng:.2f}x; gradient / the diffrax forward run "
           f"= {t_eng_grad / t_fwd:.2f}x")
+    return 0
+
+
+def _over_processes(args, argv):
+    """The measurement in ``args.processes`` fresh processes: each one's table and ratio lines, then
+    the medians of the ratios and the ratios of each program's fastest per-process median (the
+    least contended estimate of every cost: the slow mode hits one program in one process and not
+    the next, so a same-process ratio can fall as well as rise)."""
+    rest = [a for i, a in enumerate(argv) if not (a.startswith("--processes") or (i and argv[i - 1] == "--processes"))]
+    best, own, diffrax, fastest = [], [], [], {}
+    row = re.compile(r"^(forward simulation|gradient: .*?|engine forward|engine gradient: .*?)\s+([\d.]+)\s+[\d.]+\s+[\d.]+$")
+    for k in range(args.processes):
+        out = subprocess.run([sys.executable, __file__, *rest], capture_output=True, text=True, check=True).stdout
+        print(f"--- process {k + 1} of {args.processes}\n{out.rstrip()}", flush=True)
+        ratio = re.search(r"RATIO gradient/forward = ([\d.]+)x", out)
+        engine = re.search(r"its own forward run = ([\d.]+)x; gradient / the diffrax forward run = ([\d.]+)x", out)
+        best.append(float(ratio[1]))
+        own.append(float(engine[1]))
+        diffrax.append(float(engine[2]))
+        for line in out.splitlines():
+            m = row.match(line.strip())
+            if m:
+                fastest[m[1]] = min(fastest.get(m[1], np.inf), float(m[2]))
+    print(f"=== over {args.processes} processes")
+    print(f"median of the same-process ratios: diffrax best gradient {np.median(best):.2f}x "
+          f"(range {min(best):.2f}-{max(best):.2f}); engine gradient {np.median(own):.2f}x its own forward run "
+          f"(range {min(own):.2f}-{max(own):.2f}), {np.median(diffrax):.2f}x the diffrax forward run")
+    fwd, eng = fastest["forward simulation"], fastest["engine forward"]
+    print(f"{'fastest per-process median':40s} {'s':>10s} {'x diffrax fwd':>14s} {'x engine fwd':>13s}")
+    for label, t in fastest.items():
+        print(f"{label:40s} {t:10.4f} {t / fwd:14.2f} {t / eng:13.2f}")
+    grads = {k: v / fwd for k, v in fastest.items() if k.startswith("gradient")}
+    k_best = min(grads, key=grads.get)
+    print(f"RATIO of the fastest medians: diffrax gradient/forward = {grads[k_best]:.2f}x "
+          f"({k_best.removeprefix('gradient: ')}); engine gradient / its own forward run = "
+          f"{fastest['engine gradient: forward mode (jacfwd)'] / eng:.2f}x; target <= 5x")
     return 0
 
 
