@@ -15,7 +15,8 @@ repeat) and the medians reported, so a noisy shared machine affects all sides al
 ``--processes K`` runs the whole measurement in K fresh processes one after another and prints each
 one's ratios and their median: on the shared 2-core machine the gradients' times are bimodal from
 one process to the next (the same code, 0.42 s or 0.70-0.88 s for diffrax's reverse mode, the
-forward run unchanged; docs/sweeps.md), so one process's ratio is one draw of that spread.
+forward run unchanged; docs/sweeps.md), so one process's ratio is one draw of that spread; it also
+prints the ratios of each program's fastest per-process median.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ def main(argv=None):
     ap.add_argument("--processes", type=int, default=1,
                     help="run the measurement in this many fresh processes, one after another (default 1)")
     args = ap.parse_args(argv)
+    if args.processes < 1:
+        ap.error(f"--processes {args.processes}: must be >= 1")
     if args.processes > 1:
         return _over_processes(args, argv if argv is not None else sys.argv[1:])
 
@@ -125,9 +128,13 @@ def _over_processes(args, argv):
     the next, so a same-process ratio can fall as well as rise)."""
     rest = [a for i, a in enumerate(argv) if not (a.startswith("--processes") or (i and argv[i - 1] == "--processes"))]
     best, own, diffrax, fastest = [], [], [], {}
-    row = re.compile(r"^(forward simulation|gradient: .*?|engine forward|engine gradient: .*?)\s+([\d.]+)\s+[\d.]+\s+[\d.]+$")
+    row = re.compile(r"^(forward simulation|gradient: .*?|engine forward|engine gradient: .*?)"
+                     r"\s+([\d.]+)\s+[\d.]+\s+[\d.]+$")  # a table row: label, median s, ratio, compile s
     for k in range(args.processes):
-        out = subprocess.run([sys.executable, __file__, *rest], capture_output=True, text=True, check=True).stdout
+        proc = subprocess.run([sys.executable, __file__, *rest], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"process {k + 1} failed (exit {proc.returncode}):\n{proc.stderr[-4000:]}")
+        out = proc.stdout
         print(f"--- process {k + 1} of {args.processes}\n{out.rstrip()}", flush=True)
         ratio = re.search(r"RATIO gradient/forward = ([\d.]+)x", out)
         engine = re.search(r"its own forward run = ([\d.]+)x; gradient / the diffrax forward run = ([\d.]+)x", out)
