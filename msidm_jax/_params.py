@@ -502,7 +502,8 @@ class Design(eqx.Module):
         ar, am = self.rod.area, self.coil.field_area
         # the effective return path spreads the rod's flux over coil.field_area; the geometry one
         # does not use it (its tube, caps and gaps: docs/model.md), so no bound there
-        if self.coil.return_path == "effective" and not (isinstance(ar, jax.core.Tracer) or isinstance(am, jax.core.Tracer)):
+        traced = isinstance(ar, jax.core.Tracer) or isinstance(am, jax.core.Tracer)
+        if self.coil.return_path == "effective" and not traced:
             if np.any(np.asarray(ar) >= np.asarray(am)):
                 raise ParameterError(
                     f"rod.area = {np.max(ar):g} m^2 must be smaller than coil.field_area = {np.min(am):g} m^2 "
