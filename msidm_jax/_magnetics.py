@@ -11,6 +11,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 MU0 = 4e-7 * math.pi  # vacuum permeability, H/m
 
@@ -156,6 +157,59 @@ def eddy_conductances(design) -> EddyConductances:
     w = (r4 * jnp.log(r_h / r_b) - r_h * r_h * d + 0.25 * (r4 - r_b ** 4)) / (d * d)
     return EddyConductances(rod=design.material.conductivity * design.rod.length / (8.0 * math.pi),
                             wall=h.conductivity * h.length * w / (2.0 * math.pi))
+
+
+def wall_eddy_impedance(design, omega):
+    """Z(jw) (A/Wb, complex; numpy, not traced): the MMF the body's tube wall takes per unit flux
+    Phi e^{jwt} returning through it, from the exact radial diffusion in the linear steel
+    (docs/model.md, "Eddy currents": the wall's diffusion).
+
+    Rings at radius r link the return flux outside r, psi(r) (psi(r_b) = Phi, psi(r_h) = 0), carry
+    J = sigma dpsi/dt / (2 pi r) and step the axial field by dH/dr = -J; with B = mu_s H this is
+    r d/dr((1/r) dpsi/dr) = k^2 psi, k^2 = j w mu_s sigma_s, so psi = r (a I1(kr) + b K1(kr)) and
+    Z = l_h H(r_b) / Phi. Limits (tests/test_eddy.py): Z(0) = the tube's reluctance
+    l_h / (mu_s pi D); Z = Z(0) + jw G_wall + O(w^2) (the lumped wall: its first moment); at high w
+    the surface impedance l_h k / (2 pi r_b mu_s). Scaled Bessel functions keep it finite at any w.
+    """
+    from scipy.special import ive, kve
+
+    h = design.housing
+    r_b, r_h = 0.5 * float(h.inner_diameter), 0.5 * float(h.outer_diameter)
+    mu, sigma, length = MU0 * float(h.permeability), float(h.conductivity), float(h.length)
+    w = np.atleast_1d(np.asarray(omega, dtype=float))
+    dc = length / (mu * math.pi * (r_h * r_h - r_b * r_b))
+    k = np.sqrt(1j * w * mu * sigma)
+    zb, zh = k * r_b, k * r_h
+    # I(z) = ive(z) e^{Re z}, K(z) = kve(z) e^{-z}: both terms divided by I1(zh) K0(zb)'s growth
+    rho = np.exp((zb - zh) + (zb - zh).real)
+    num = ive(0, zb) * kve(1, zh) * rho + ive(1, zh) * kve(0, zb)
+    den = ive(1, zb) * kve(1, zh) * rho - ive(1, zh) * kve(1, zb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = -(length * k / (2.0 * math.pi * r_b * mu)) * num / den
+    z = np.where(w * mu * sigma * (r_h - r_b) ** 2 < 1e-8, dc, z)  # w -> 0: the 0/0 of the Bessel form
+    return z if np.ndim(omega) else z[0]
+
+
+def wall_share(design, flux, period):
+    """The lumped wall's equivalent share s (1) for a periodic rod flux: the eddy energy the
+    diffusing wall dissipates per period over the lumped wall's, <MMF_e dPhi/dt> / (G_wall
+    <(dPhi/dt)^2>), MMF_e = (Z(jw) - Z(0)) Phi by FFT. ``flux``: one period of Phi (Wb), uniform
+    samples without the closing point. With housing.conductivity scaled by s, the lumped model's
+    wall dissipates as much per period as the diffusing wall (docs/model.md)."""
+    phi = np.fft.rfft(np.asarray(flux, dtype=float))
+    n = len(flux)
+    w = 2.0 * math.pi * np.arange(len(phi)) / period
+    z = wall_eddy_impedance(design, w)
+    z = z - z[0]
+    # Parseval over the one-sided spectrum: <a b> ~ sum of weight Re(A conj B), every term twice but the
+    # Nyquist one (the DC term carries no rate)
+    weight = np.full(len(phi), 2.0)
+    if n % 2 == 0:
+        weight[-1] = 1.0
+    rate = 1j * w * phi
+    loss = np.sum(weight * np.real(z * phi * np.conj(rate)))
+    lumped = float(eddy_conductances(design).wall) * np.sum(weight * np.abs(rate) ** 2)
+    return float(loss / lumped)
 
 
 def eddy_time_constant(h, design):

@@ -5,7 +5,6 @@ conductivity unchanged, the ideal source's rate cap, and (slow) the zhao2018 ste
 
 from __future__ import annotations
 
-import json
 import math
 
 import jax
@@ -68,6 +67,51 @@ def test_thin_wall_is_the_plate():
     moment = np.sum(8 / (n * n * math.pi ** 2) * 4 / (n * n * math.pi ** 2))  # in units of mu sigma d^2
     assert moment == pytest.approx(1 / 3, rel=1e-6)
     assert g / r_tube == pytest.approx(moment * mu * sigma * t * t, rel=0.01)
+
+
+def test_wall_diffusion_limits():
+    """The tube wall's exact radial diffusion (wall_eddy_impedance): at w = 0 the tube's reluctance; at
+    low frequency Z(0) + jw G_wall (so the lumped G_wall is the diffusion's first moment, derived here
+    independently of its ring construction); at high frequency the surface impedance
+    l k / (2 pi r_b mu) of a skin; and a thin wall is the plate, l k coth(k d) / (2 pi r_b mu)."""
+    d = with_params(mj.preset("zhao2018"), **LUMPED)
+    h = d.housing
+    r_b, mu, sigma, length = 0.5 * float(h.inner_diameter), MU0 * float(h.permeability), float(h.conductivity), float(h.length)
+    z0 = mj.wall_eddy_impedance(d, 0.0)
+    assert z0 == pytest.approx(float(mj.return_reluctances(d).tube), rel=1e-12)
+    g = float(mj.eddy_conductances(d).wall)
+    tau = g / z0.real  # 0.21 s: the wall's own first moment
+    for w in (1e-4 / tau, 1e-3 / tau):
+        assert (mj.wall_eddy_impedance(d, w) - z0) / (1j * w * g) == pytest.approx(1.0, abs=3 * w * tau)
+    for w in (1e6, 1e8):
+        k = np.sqrt(1j * w * mu * sigma)
+        assert mj.wall_eddy_impedance(d, w) == pytest.approx(length * k / (2 * math.pi * r_b * mu), rel=2e-3)
+    r_b, t = 0.050, 0.5e-3
+    thin = with_params(d, **{"housing.inner_diameter": 2 * r_b, "housing.outer_diameter": 2 * (r_b + t)})
+    w = np.array([10.0, 1e3, 1e4, 1e5])
+    k = np.sqrt(1j * w * mu * sigma)
+    plate = length * k / np.tanh(k * t) / (2 * math.pi * r_b * mu)
+    np.testing.assert_allclose(mj.wall_eddy_impedance(thin, w), plate, rtol=6e-3)
+
+
+def test_wall_share_of_a_sinusoid():
+    """wall_share of a sinusoidal flux at w is Im(Z(jw) - Z(0)) / (w G_wall): the diffusing wall's loss over
+    the lumped wall's; 1 at low frequency, and for two harmonics the rate-weighted mean of the two."""
+    d = with_params(mj.preset("zhao2018"), **LUMPED)
+    g, z0 = float(mj.eddy_conductances(d).wall), mj.wall_eddy_impedance(d, 0.0)
+    t = np.arange(4096) / 4096
+    for period in (1e3, 0.1, 1e-3):
+        w = 2 * math.pi / period
+        expect = (mj.wall_eddy_impedance(d, w) - z0).imag / (w * g)
+        assert mj.wall_share(d, 1e-4 * np.sin(2 * math.pi * t) + 3e-5, period) == pytest.approx(expect, rel=1e-9)
+    assert mj.wall_share(d, np.sin(2 * math.pi * t), 1e3) == pytest.approx(1.0, abs=1e-3)
+    period = 0.1
+    w1, w3 = 2 * math.pi / period, 6 * math.pi / period
+    s1, s3 = ((mj.wall_eddy_impedance(d, w) - z0).imag / (w * g) for w in (w1, w3))
+    a1, a3 = 1.0, 0.5  # rate amplitudes w a: weights (w1 a1)^2 and (w3 a3)^2
+    flux = a1 * np.sin(2 * math.pi * t) + a3 * np.cos(6 * math.pi * t)
+    e1, e3 = (w1 * a1) ** 2, (w3 * a3) ** 2
+    assert mj.wall_share(d, flux, period) == pytest.approx((s1 * e1 + s3 * e3) / (e1 + e3), rel=1e-9)
 
 
 def _field_step(design, current, t_end):
