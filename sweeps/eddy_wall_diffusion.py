@@ -51,14 +51,25 @@ def last_period_flux(design):
     return flux, float(sim.steady_step)
 
 
+def rms_share(wall, flux, period):
+    """The share that matches the wall's eddy MMF in rms instead of in loss: ||MMF_e|| / (G_wall ||dPhi/dt||),
+    which counts the skin's reactive part too (an upper reading; the lumped mode cannot match its shape)."""
+    spec = np.fft.rfft(flux)
+    w = 2.0 * math.pi * np.arange(len(spec)) / period
+    z = mj.wall_eddy_impedance(wall, w) - mj.wall_eddy_impedance(wall, 0.0)
+    g = float(mj.eddy_conductances(wall).wall)
+    return float(np.sqrt(np.sum(np.abs(z * spec) ** 2) / np.sum(np.abs(1j * w * g * spec) ** 2)))
+
+
 def self_consistent_share(design, sigma, tol=1e-3, max_iter=12):
     """Iterate s -> wall_share(flux of the lumped model at s): the share the wall's own diffusion gives back."""
     s, history = 0.0, []
     wall = mj.set_params(design, **{"housing.conductivity": sigma})
     for _ in range(max_iter):
         flux, step = last_period_flux(mj.set_params(design, **{"housing.conductivity": s * sigma}))
-        s_new = mj.wall_share(wall, flux, 1.0 / float(design.drive.frequency))
-        history.append(dict(share_in=s, share_out=s_new, step=step))
+        period = 1.0 / float(design.drive.frequency)
+        s_new = mj.wall_share(wall, flux, period)
+        history.append(dict(share_in=s, share_out=s_new, step=step, rms_share=rms_share(wall, flux, period)))
         if abs(s_new - s) < tol:
             return s_new, history
         s = s_new
@@ -128,9 +139,10 @@ def main(argv=None):
                                        "housing.permeability": mu_s})
             share, history = self_consistent_share(d, sigma)
             rows.append(dict(permeability=mu_s, current=current, frequency=freq, share=share,
+                             rms_share=history[-1]["rms_share"],
                              step_rod_only=history[0]["step"], step_at_share=history[-1]["step"],
                              iterations=len(history)))
-            print(f"mu_s {mu_s:g}, {current:g} A, {freq:g} Hz: s = {share:.4f} "
+            print(f"mu_s {mu_s:g}, {current:g} A, {freq:g} Hz: s = {share:.4f} (rms {history[-1]['rms_share']:.4f}) "
                   f"(step {history[0]['step'] * 1e6:.3f} um rod only, {history[-1]['step'] * 1e6:.3f} um at s; "
                   f"{len(history)} iterations)", flush=True)
     (out / "wall_share.json").write_text(json.dumps(dict(rows=rows, samples_per_period=SAMPLES,
@@ -139,8 +151,11 @@ def main(argv=None):
              "Design: the held-out fit of `eddy_rod` (not re-fitted at s). s: the diffusing wall's eddy loss "
              "per period over the lumped wall's, self-consistent (the lumped model at s makes the flux that "
              "gives s back).", "",
-             "| steel mu_s | drive | s | step, rod only | step at s | iterations |", "|---:|---|---:|---:|---:|---:|"]
-    lines += [f"| {r['permeability']:g} | {r['current']:g} A, {r['frequency']:g} Hz | {r['share']:.4f} | "
+             "s_rms: the share that matches the eddy MMF's rms instead (it counts the skin's reactive part), "
+             "on the flux at s.", "",
+             "| steel mu_s | drive | s | s_rms | step, rod only | step at s | iterations |",
+             "|---:|---|---:|---:|---:|---:|---:|"]
+    lines += [f"| {r['permeability']:g} | {r['current']:g} A, {r['frequency']:g} Hz | {r['share']:.4f} | {r['rms_share']:.4f} | "
               f"{r['step_rod_only'] * 1e6:.3f} µm | {r['step_at_share'] * 1e6:.3f} µm | {r['iterations']} |" for r in rows]
     (out / "wall_share.md").write_text("\n".join(lines) + "\n")
     mid = next(r for r in rows if r["permeability"] == 400.0 and r["current"] == 4.0 and r["frequency"] == 10.0) \
