@@ -196,8 +196,17 @@ def wall_share(design, flux, period):
     <(dPhi/dt)^2>), MMF_e = (Z(jw) - Z(0)) Phi by FFT. ``flux``: one period of Phi (Wb), uniform
     samples without the closing point. With housing.conductivity scaled by s, the lumped model's
     wall dissipates as much per period as the diffusing wall (docs/model.md)."""
-    phi = np.fft.rfft(np.asarray(flux, dtype=float))
-    n = len(flux)
+    flux = np.asarray(flux, dtype=float)
+    g = float(eddy_conductances(design).wall)
+    if not g > 0.0:
+        raise ValueError(f"housing.conductivity = {float(design.housing.conductivity)!r}: the wall's share needs "
+                         "a conducting wall (> 0 S/m)")
+    if flux.ndim != 1 or flux.size < 4 or not np.all(np.isfinite(flux)):
+        raise ValueError(f"flux: one period of finite samples (at least 4) expected, got shape {flux.shape}")
+    if not period > 0.0:
+        raise ValueError(f"period = {period!r} s must be > 0")
+    phi = np.fft.rfft(flux)
+    n = flux.size
     w = 2.0 * math.pi * np.arange(len(phi)) / period
     z = wall_eddy_impedance(design, w)
     z = z - z[0]
@@ -208,7 +217,7 @@ def wall_share(design, flux, period):
         weight[-1] = 1.0
     rate = 1j * w * phi
     loss = np.sum(weight * np.real(z * phi * np.conj(rate)))
-    lumped = float(eddy_conductances(design).wall) * np.sum(weight * np.abs(rate) ** 2)
+    lumped = g * np.sum(weight * np.abs(rate) ** 2)
     return float(loss / lumped)
 
 

@@ -112,6 +112,10 @@ def test_wall_share_of_a_sinusoid():
     flux = a1 * np.sin(2 * math.pi * t) + a3 * np.cos(6 * math.pi * t)
     e1, e3 = (w1 * a1) ** 2, (w3 * a3) ** 2
     assert mj.wall_share(d, flux, period) == pytest.approx((s1 * e1 + s3 * e3) / (e1 + e3), rel=1e-9)
+    with pytest.raises(ValueError, match="housing.conductivity = 0.0"):
+        mj.wall_share(with_params(d, **{"housing.conductivity": 0.0}), flux, period)
+    with pytest.raises(ValueError, match="period = -0.1"):
+        mj.wall_share(d, flux, -0.1)
 
 
 def _field_step(design, current, t_end):
