@@ -19,7 +19,8 @@ K_a lambda l_r = K_a l_r lambda_s L(k H)^2 (eq. 6-7, 11 corrected) follows from 
 
 State (``State``): X, V slider position and velocity; Y, W counter-mass position and velocity;
 z LuGre bristle deflection; b = integral of max(-V, 0) dt, the slider's backward travel; H the
-rod field.
+rod field; with coil.eddy = 'diffusion' also the tube wall's shell fluxes (``wall``, K - 1 rows;
+``stack_state`` puts them after the seven).
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ import jax.numpy as jnp
 
 from . import _friction, _magnetoelastic
 from ._drive import command as drive_command
-from ._electrics import ElectricCoefficients, electric_coefficients, electrics, field_rate
-from ._magnetics import MagneticCoefficients, langevin_pair, magnetic_coefficients, rod_field
+from ._electrics import ElectricCoefficients, electric_coefficients, electrics, field_rate, wall_current
+from ._magnetics import MagneticCoefficients, langevin_pair, magnetic_coefficients, magnetization, rod_field
 from ._mechanics import damping, external_accelerations, internal_force, rod_element, stiffness
 
 
@@ -43,6 +44,21 @@ class State(NamedTuple):
     z: Any      # LuGre bristle deflection, m
     b: Any      # backward travel of the slider, m
     field: Any  # rod field H, A/m
+    wall: Any = None  # coil.eddy = 'diffusion': (K-1, ...) the return flux outside each shell boundary of the tube wall, Wb
+
+
+N_ROWS = len(State._fields) - 1  # the state's rows without the wall's
+
+
+def stack_state(s: State):
+    """The state as one (rows, ...) array: State's fields in order, then the wall's K - 1 rows (if any)."""
+    rows = jnp.stack([getattr(s, f) for f in State._fields[:N_ROWS]])
+    return rows if s.wall is None else jnp.concatenate([rows, s.wall])
+
+
+def unstack_state(y) -> State:
+    """``stack_state``'s inverse."""
+    return State(*y[:N_ROWS], wall=y[N_ROWS:] if y.shape[0] > N_ROWS else None)
 
 
 class Coefficients(NamedTuple):
@@ -82,15 +98,18 @@ def coefficients(design, *, with_friction: bool = True, smooth: bool = True) -> 
         drive=design.drive, amplifier=design.amplifier, coupling=_magnetoelastic.coupling_coefficients(design))
 
 
-def magnetic_rates(field, command, p: Coefficients):
-    """(drive force K_a lambda(H) l_r in N, dH/dt in A/(m s)) at rod field H, ``command = (I, dI/dt)``.
+def magnetic_rates(field, command, p: Coefficients, wall=None):
+    """(drive force K_a lambda(H) l_r in N, dH/dt in A/(m s), d(wall)/dt in V or None) at rod field H
+    (and the wall's shells, coil.eddy = 'diffusion'), ``command = (I, dI/dt)``.
 
-    One Langevin evaluation serves both: the force needs L(k H), the field's rate L'(k H) (and,
-    with an amplifier, L(k H) again for the coil current).
+    One Langevin evaluation serves all: the force needs L(k H), the field's rate L'(k H) (and,
+    with an amplifier, L(k H) again for the coil current and the rod flux the wall carries).
     """
     m = p.magnetic
     lv, dlv = langevin_pair(m.k * field)
-    return m.force_saturated * lv * lv, field_rate(field, lv, dlv, command, m, p.electric, p.amplifier.mode)
+    i_wall, dwall = (None, None) if p.electric.wall is None else wall_current(field, lv, wall, m, p.electric)
+    return (m.force_saturated * lv * lv, field_rate(field, lv, dlv, command, m, p.electric, p.amplifier.mode, i_wall),
+            dwall)
 
 
 def rhs(s: State, command, p: Coefficients) -> State:
@@ -105,8 +124,9 @@ def rhs(s: State, command, p: Coefficients) -> State:
     from ``_magnetoelastic.coupled_rod`` (K_r = E(M) A_r / l_r) and dH_e/dt from
     ``_magnetoelastic.coupled_field_rate``, which needs d2u/dt2 = dW/dt - dV/dt.
     """
+    dwall = None
     if p.coupling is None:
-        f_drive, dfield = magnetic_rates(s.field, command, p)
+        f_drive, dfield, dwall = magnetic_rates(s.field, command, p, s.wall)
         f_int = internal_force(f_drive, s.y - s.x, s.w - s.v, p.k, p.c)
     else:
         rod = _magnetoelastic.coupled_rod(s.field, s.y - s.x, s.w - s.v, p.magnetic, p.coupling, p.c, p.c_rod)
@@ -117,13 +137,13 @@ def rhs(s: State, command, p: Coefficients) -> State:
     if p.coupling is not None:
         dfield = _magnetoelastic.coupled_field_rate(rod, s.w - s.v, dw - dv, command, p.magnetic, p.electric,
                                                     p.amplifier.mode, p.coupling, p.c_rod)[0]
-    return State(x=s.v, v=dv, y=s.w, w=dw, z=dz, b=jnp.maximum(-s.v, 0.0), field=dfield)
+    return State(x=s.v, v=dv, y=s.w, w=dw, z=dz, b=jnp.maximum(-s.v, 0.0), field=dfield, wall=dwall)
 
 
 def field_rate_at(s: State, command, p: Coefficients):
     """d(field)/dt of a state (the batch engine's FSAL after a kink): the uncoupled dH/dt needs only H."""
     if p.coupling is None:
-        return magnetic_rates(s.field, command, p)[1]
+        return magnetic_rates(s.field, command, p, s.wall)[1]
     return rhs(s, command, p).field
 
 
@@ -137,7 +157,7 @@ def rod_field_of(s: State, p: Coefficients):
 def state_electrics(s: State, command, p: Coefficients):
     """(coil current i in A, coil voltage v in V) of a state (``_electrics.electrics``)."""
     if p.coupling is None:
-        return electrics(s.field, command, p.magnetic, p.electric, p.amplifier.mode)
+        return electrics(s.field, command, p.magnetic, p.electric, p.amplifier.mode, s.wall)
     d = rhs(s, command, p)
     rod = _magnetoelastic.coupled_rod(s.field, s.y - s.x, s.w - s.v, p.magnetic, p.coupling, p.c, p.c_rod)
     return _magnetoelastic.coupled_electrics(rod, s.w - s.v, d.w - d.v, command, p.magnetic, p.electric,
@@ -196,7 +216,12 @@ def rest_state(design, p: Coefficients, t=0.0) -> State:
     i, _ = drive_command(t + 0.0 * p.k, p.drive)
     field = rod_field(i, design) if p.coupling is None else _magnetoelastic.rest_field(i, design, p)
     zero = jnp.zeros_like(field)
-    s = State(x=zero, v=zero, y=zero, w=zero, z=zero, b=zero, field=field)
+    wall = None
+    if p.electric.wall is not None:  # the wall's DC flux distribution (uniform field): psi_j = Phi (r_h^2 - rho_j^2) / D
+        w = p.electric.wall
+        phi = w.rod_flux * (field + magnetization(field, design.material))
+        wall = jnp.moveaxis(w.rest, -1, 0) * phi[None]
+    s = State(x=zero, v=zero, y=zero, w=zero, z=zero, b=zero, field=field, wall=wall)
     fr = p.friction
     hold = (p.accel_slider / p.inv_m_slider + p.accel_counter / p.inv_m_counter) / fr.s0
     z_max = jnp.where(fr.on, (fr.g_c + fr.g_d) / fr.s0, 0.0)

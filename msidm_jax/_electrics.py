@@ -27,7 +27,8 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from ._magnetics import MU0, MagneticCoefficients, eddy_conductances, field_equation, langevin_pair, low_field_inductance
+from ._magnetics import (MU0, MagneticCoefficients, eddy_conductances, field_equation, langevin_pair, low_field_inductance,
+                         wall_ladder, wall_rates)
 
 # The ideal source's eddy relaxation is integrated as it is while its rate g'(H) / tau_e stays below
 # this (1/s: 50 us); faster, its rate is held here and the lag keeps its first moment (docs/model.md,
@@ -43,16 +44,23 @@ class ElectricCoefficients(NamedTuple):
     gain: Any            # L0 omega_bw: the current loop's proportional gain, V/A
     v_max: Any           # output-voltage limit, V
     eddy: Any = None     # coil.eddy = 'lumped': q = G / N^2, the eddy conductance across the coil's EMF, S; None: no eddy currents
+    wall: Any = None     # coil.eddy = 'diffusion': the tube wall's shells (_magnetics.WallLadder); q is then the rod's and the bore's
 
 
 def electric_coefficients(design) -> ElectricCoefficients:
     """The coil's and the amplifier's constants of a design (the loop is tuned to L0)."""
     amp = design.amplifier
     n = design.coil.turns
-    eddy = eddy_conductances(design).total / (n * n) if design.coil.eddy == "lumped" else None
+    eddy, wall = None, None
+    if design.coil.eddy == "lumped":
+        eddy = eddy_conductances(design).total / (n * n)
+    elif design.coil.eddy == "diffusion":
+        wall = wall_ladder(design)
+        eddy = (eddy_conductances(design).rod + wall.bore) / (n * n)
     return ElectricCoefficients(
         resistance=design.coil.resistance, flux_per_field=n * MU0 * design.rod.area,
-        gain=low_field_inductance(design) * 2.0 * math.pi * amp.bandwidth, v_max=amp.voltage_limit, eddy=eddy)
+        gain=low_field_inductance(design) * 2.0 * math.pi * amp.bandwidth, v_max=amp.voltage_limit, eddy=eddy,
+        wall=wall)
 
 
 def coil_current(field, lv, m: MagneticCoefficients):
@@ -108,13 +116,24 @@ def ideal_eddy_rate(i_mag, dlv, command, m: MagneticCoefficients, e: ElectricCoe
     return m.turns_per_length * ((1.0 - rho) * command[1] / slope + (command[0] - i_mag) / tau_x)
 
 
-def field_rate(field, lv, dlv, command, m: MagneticCoefficients, e: ElectricCoefficients, mode: str):
-    """dH/dt (A/(m s)) at rod field H under the source ``mode``, ``command = (I, dI/dt)``."""
+def wall_current(field, lv, wall_state, m: MagneticCoefficients, e: ElectricCoefficients):
+    """(the wall's share of the magnetizing current (l_h H_1 - R_tube Phi) / N in A, dpsi/dt of its
+    shells in V) at rod field H and the shells' states (coil.eddy = 'diffusion')."""
+    w = e.wall
+    mmf, dwall = wall_rates(w.rod_flux * (field + m.chi3 / m.k * lv), wall_state, w)  # Phi = mu0 A_r (H + Ms L)
+    return mmf * w.inv_turns, dwall
+
+
+def field_rate(field, lv, dlv, command, m: MagneticCoefficients, e: ElectricCoefficients, mode: str, i_wall=None):
+    """dH/dt (A/(m s)) at rod field H under the source ``mode``, ``command = (I, dI/dt)``; ``i_wall``:
+    the wall's share of the magnetizing current (coil.eddy = 'diffusion', ``wall_current``)."""
     if mode == "ideal":
         if e.eddy is not None:
             return ideal_eddy_rate(coil_current(field, lv, m), dlv, command, m, e)
         return m.turns_per_length * command[1] / (1.0 + m.a * (1.0 + m.chi3 * dlv))  # g'(H)
     i = coil_current(field, lv, m)
+    if i_wall is not None:
+        i = i + i_wall
     if e.eddy is not None:
         i, v = eddy_source(i, command[0], e, mode)
     else:
@@ -122,15 +141,19 @@ def field_rate(field, lv, dlv, command, m: MagneticCoefficients, e: ElectricCoef
     return (v - e.resistance * i) / (e.flux_per_field * (1.0 + m.chi3 * dlv))
 
 
-def electrics(field, command, m: MagneticCoefficients, e: ElectricCoefficients, mode: str):
-    """(coil current i in A, coil voltage v in V) at rod field H and ``command = (I, dI/dt)``.
+def electrics(field, command, m: MagneticCoefficients, e: ElectricCoefficients, mode: str, wall_state=None):
+    """(coil current i in A, coil voltage v in V) at rod field H and ``command = (I, dI/dt)``
+    (``wall_state``: the wall's shells, coil.eddy = 'diffusion').
 
     v = R i + dpsi/dt, the amplifier's output (for the ideal source, the voltage an amplifier would
     have to supply).
     """
     lv, dlv = langevin_pair(m.k * field)
     i = coil_current(field, lv, m)
-    dfield = field_rate(field, lv, dlv, command, m, e, mode)
+    i_wall = None if e.wall is None else wall_current(field, lv, wall_state, m, e)[0]
+    if i_wall is not None:
+        i = i + i_wall
+    dfield = field_rate(field, lv, dlv, command, m, e, mode, i_wall)
     if e.eddy is not None:  # the magnetizing current plus the eddy currents referred to the coil
         i = command[0] + 0.0 * i if mode == "ideal" else eddy_source(i, command[0], e, mode)[0]
     return i, e.resistance * i + e.flux_per_field * (1.0 + m.chi3 * dlv) * dfield

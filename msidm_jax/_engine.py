@@ -24,7 +24,8 @@ import numpy as np
 
 from . import _metrics
 from ._drive import REST_CHECK, command, rest_phase, stop_phases
-from ._dynamics import State, coefficients, field_rate_at, rest_state, rhs, rod_tension_demand
+from ._dynamics import (N_ROWS, State, coefficients, field_rate_at, rest_state, rhs, rod_tension_demand, stack_state,
+                        unstack_state)
 from ._friction import uses_smooth_velocity
 
 __all__ = ["EngineSettings", "BatchResult", "simulate_batch", "lane_mesh", "run_on_devices", "broadcast_design",
@@ -39,6 +40,7 @@ class EngineSettings:
     atol_position: float = 1e-12   # m: X, Y, the bristle z and the backward travel b
     atol_velocity: float = 1e-8    # m/s: V, W
     atol_field: float = 1e-4       # A/m: the rod field H
+    atol_flux: float = 1e-12       # Wb: the tube wall's shell fluxes (coil.eddy = 'diffusion')
     max_steps_per_cycle: int = 100_000  # accepted + rejected steps per lane and cycle
     safety: float = 0.9
     alpha: float = 0.17            # PI controller: h *= safety err^-alpha err_prev^beta (Hairer's DOPRI5)
@@ -103,25 +105,24 @@ class BatchResult(eqx.Module):
     compression_peak: Any  # (B,) N, the largest dynamic compression of the rod (minus the smallest demand)
 
 
-_ROW = State(*range(len(State._fields)))  # the row of each state field in a (7, B) stacked state
+_ROW = State(*range(N_ROWS))  # the row of each state field in a (7, B) stacked state (the wall's rows follow)
 
 
-def _atol(settings: EngineSettings):
-    """(7, 1) absolute tolerances, in the order of ``State``'s fields."""
+def _atol(settings: EngineSettings, n_rows: int = N_ROWS):
+    """(n_rows, 1) absolute tolerances, in the order of ``State``'s fields (then the wall's rows)."""
     per = State(x=settings.atol_position, v=settings.atol_velocity, y=settings.atol_position,
                 w=settings.atol_velocity, z=settings.atol_position, b=settings.atol_position,
                 field=settings.atol_field)
-    return jnp.asarray(list(per))[:, None]
+    return jnp.asarray(list(per)[:N_ROWS] + [settings.atol_flux] * (n_rows - N_ROWS))[:, None]
 
 
-def _stack(s: State):
-    return jnp.stack(list(s))
+_stack, _unstack = stack_state, unstack_state
 
 
 def _tension(y, k, p):
-    """The rod's tension demand from a (7, B) state and its derivative: F_int is read off the
+    """The rod's tension demand from a (rows, B) state and its derivative: F_int is read off the
     counter mass's acceleration, F_int = m (dW/dt + g sin theta) (no Langevin evaluation)."""
-    return rod_tension_demand(State(*y), p, f_int=(k[_ROW.w] - p.accel_counter) / p.inv_m_counter)
+    return rod_tension_demand(_unstack(y), p, f_int=(k[_ROW.w] - p.accel_counter) / p.inv_m_counter)
 
 
 def _lanes_view(tree, idx):
@@ -227,7 +228,7 @@ def _variants(design, lane_cycles, settings, with_friction, smooth) -> Variant:
     y0 = _stack(rest_state(design, p, t0))            # (7, N)
     psi = stop_phases(drive)
     return Variant(p=p, psi=psi, period=period, t0=t0, y0=y0.T,
-                   k0=_stack(rhs(State(*y0), command(t0, drive), p)).T,
+                   k0=_stack(rhs(_unstack(y0), command(t0, drive), p)).T,
                    total=lane_cycles * psi.shape[-1], max_steps=lane_cycles * settings.max_steps_per_cycle)
 
 
@@ -306,7 +307,7 @@ def _step(lane: Lane, v: Variant, idx, n_var, atol, settings: EngineSettings) ->
     land = 1.01 * h_prop >= left  # stretch a step by up to 1 % rather than leave a sliver before a stop
     h = jnp.where(act, jnp.where(land, left, h_prop), 0.0)
     t_mid = t + 0.5 * h  # a step lies within one piece of the wave: its stages see that piece
-    y5, ks, err = _dopri(y, k1, h, t, lambda yy, tt: _stack(rhs(State(*yy), command(tt, drive, t_mid), p)))
+    y5, ks, err = _dopri(y, k1, h, t, lambda yy, tt: _stack(rhs(_unstack(yy), command(tt, drive, t_mid), p)))
     scale = atol + settings.rtol * jnp.maximum(jnp.abs(y), jnp.abs(y5))
     en = jnp.sqrt(jnp.mean((err / scale) ** 2, axis=0))
     en = jnp.where(jnp.isfinite(en), en, jnp.inf)
@@ -315,9 +316,9 @@ def _step(lane: Lane, v: Variant, idx, n_var, atol, settings: EngineSettings) ->
     # the rate of the current jumps; only dH/dt = (N / l_r) dI/dt / g'(H) depends on it.
     after = command(t + h, drive, t + h + 1e-9 * period)
     if p.coupling is None:
-        dfield_after, h_limit = field_rate_at(State(*y5), after, p), None
+        dfield_after, h_limit = field_rate_at(_unstack(y5), after, p), None
     else:  # the coupled field mode's stability limit for the next step (FIELD_STABILITY)
-        dfield_after, h_limit = _field_rate_and_step_limit(State(*y5), after, p)
+        dfield_after, h_limit = _field_rate_and_step_limit(_unstack(y5), after, p)
     k7 = ks[6].at[_ROW.field].set(jnp.where(land, dfield_after, ks[6][_ROW.field]))
     # PI control: h *= safety err^-alpha err_prev^beta after an accepted step, safety err^-1/5
     # after a rejected one (one log and one exp per step; log(err_prev) is carried)
@@ -395,7 +396,7 @@ def _run(design, n_cycles: int, lane_cycles, n_transient: int, settings: EngineS
     """
     n_var = jnp.shape(design.drive.frequency)[0]
     variants = _variants(design, lane_cycles, settings, with_friction, smooth)
-    atol = _atol(settings)
+    atol = _atol(settings, variants.y0.shape[-1])
     # lanes past the variants (the lane count is a multiple of LANE_MULTIPLE) start idle
     idx0 = jnp.minimum(jnp.arange(lanes), n_var)
     v0 = _lanes_view(variants, jnp.minimum(idx0, n_var - 1))
@@ -512,14 +513,16 @@ def engine_inputs(design, n_cycles: int, *, settings: EngineSettings = DEFAULT_S
     land on over ``n_cycles`` cycles, 'max_steps' (N,), and 'atol' (7,) per state field.
     The static choices (waveform, amplifier mode, friction law) stay on ``design``.
     """
+    if design.coil.eddy == "diffusion":
+        raise ValueError("engine_inputs: coil.eddy = 'diffusion' is not supported (the peer has no wall states)")
     n = int(jnp.shape(design.drive.frequency)[0])
     v = _variants(design, jnp.full((n,), n_cycles), settings, with_friction, smooth)
     flat = lambda a, shape: np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape))  # noqa: E731
     out = {jax.tree_util.keystr(path, simple=True, separator="."): flat(leaf, (n,))
            for path, leaf in jax.tree_util.tree_flatten_with_path(v.p)[0]}
     out.update(stop_phases=flat(v.psi, (n, jnp.shape(v.psi)[-1])), period=flat(v.period, (n,)), t0=flat(v.t0, (n,)),
-               y0=flat(v.y0, (n, len(State._fields))), k0=flat(v.k0, (n, len(State._fields))),
-               total=flat(v.total, (n,)), max_steps=flat(v.max_steps, (n,)), atol=flat(_atol(settings)[:, 0], (7,)))
+               y0=flat(v.y0, (n, N_ROWS)), k0=flat(v.k0, (n, N_ROWS)),
+               total=flat(v.total, (n,)), max_steps=flat(v.max_steps, (n,)), atol=flat(_atol(settings)[:, 0], (N_ROWS,)))
     return out
 
 

@@ -159,6 +159,67 @@ def eddy_conductances(design) -> EddyConductances:
                             wall=h.conductivity * h.length * w / (2.0 * math.pi))
 
 
+WALL_SHELLS = 12          # shells of the tube wall with coil.eddy = 'diffusion'
+WALL_RATE_LIMIT = 2.0e4   # 1/s: the bore shell is no thinner than sqrt(2 / (r mu_s sigma_s)), its own rate <= r
+
+
+class WallLadder(NamedTuple):
+    """The tube wall as WALL_SHELLS shells (coil.eddy = 'diffusion'; docs/model.md, "The wall as
+    flux-diffusion states"). Design axes first, the shell axis last."""
+
+    inv_permeance: Any  # (..., K) 1/(mu_s A_j), A/(m Wb): H_j = (psi_{j-1} - psi_j) / (mu_s A_j)
+    rate: Any           # (..., K-1) 2 pi / (sigma_s ln(c_{j+1} / c_j)), ohm m: dpsi_j/dt = rate_j (H_j - H_{j+1})
+    rest: Any           # (..., K-1) psi_j / Phi at DC: (r_h^2 - rho_j^2) / (r_h^2 - r_b^2)
+    length: Any         # l_h, m
+    tube: Any           # the tube's DC reluctance l_h / (mu_s pi (r_h^2 - r_b^2)), A/Wb (in the static return path)
+    bore: Any           # sigma_s l_h ln(c_1 / r_b) / (2 pi), S: the bore's half shell, a conductance beside the rod's
+    rod_flux: Any       # mu0 A_r, Wb m / A: Phi = mu0 A_r (H + M)
+    inv_turns: Any      # 1 / N
+
+
+def wall_ladder(design) -> WallLadder:
+    """The shells of the tube wall (coil.eddy = 'diffusion').
+
+    Boundaries rho_j = r_b + d (j / K)^p, j = 0..K (d = r_h - r_b): graded towards the bore, where the
+    flux crowds, with p = log(d / t_1) / log(K) in [1, 3] so that the bore shell is t_1 =
+    sqrt(2 / (WALL_RATE_LIMIT mu_s sigma_s)) thick (0.18 mm for the paper's steel; its own rate
+    then ~WALL_RATE_LIMIT). Shell j carries the axial flux psi_{j-1} - psi_j (psi_j: the return flux
+    outside rho_j, psi_0 = Phi, psi_K = 0) at a uniform field H_j; the eddy current between the
+    shell centres c_j and c_{j+1} steps the field, H_j - H_{j+1} = sigma_s ln(c_{j+1} / c_j)
+    dpsi_j/dt / (2 pi).
+    """
+    h = design.housing
+    r_b, r_h = 0.5 * h.inner_diameter, 0.5 * h.outer_diameter
+    d = r_h - r_b
+    mu, sigma = MU0 * h.permeability, h.conductivity
+    k = WALL_SHELLS
+    thin = jnp.sqrt(2.0 / (WALL_RATE_LIMIT * mu * sigma))
+    p = jnp.clip(jnp.log(d / thin) / math.log(k), 1.0, 3.0)
+    ex = lambda a: jnp.expand_dims(a, -1)  # noqa: E731  (design axes, then the shell axis)
+    rho = ex(r_b) + ex(d) * (jnp.arange(k + 1) / k) ** ex(p)
+    area = math.pi * (rho[..., 1:] ** 2 - rho[..., :-1] ** 2)
+    c = 0.5 * (rho[..., 1:] + rho[..., :-1])
+    dd = r_h * r_h - r_b * r_b
+    return WallLadder(
+        inv_permeance=1.0 / (ex(mu) * area), rate=2.0 * math.pi / (ex(sigma) * jnp.log(c[..., 1:] / c[..., :-1])),
+        rest=(ex(r_h) ** 2 - rho[..., 1:-1] ** 2) / ex(dd), length=h.length, tube=h.length / (mu * math.pi * dd),
+        bore=sigma * h.length * jnp.log(c[..., 0] / r_b) / (2.0 * math.pi), rod_flux=MU0 * design.rod.area,
+        inv_turns=1.0 / design.coil.turns)
+
+
+def wall_rates(phi, psi, w: WallLadder):
+    """(the wall's excess MMF l_h H_1 - R_tube Phi in A, dpsi/dt in V) at rod flux ``phi`` and shell
+    states ``psi`` (shell axis first, then the batch axes: (K-1, ...)). The excess is 0 at DC, where
+    the wall's field is uniform and its reluctance is the static return path's tube."""
+    def shells(a):  # (..., K) -> (K, ..., 1, ...): the shell axis first, broadcast over any trailing axes of phi
+        a = jnp.moveaxis(a, -1, 0)
+        return a.reshape(a.shape + (1,) * (jnp.ndim(phi) - a.ndim + 1))
+
+    full = jnp.concatenate([phi[None], psi, jnp.zeros_like(phi)[None]])
+    hs = (full[:-1] - full[1:]) * shells(w.inv_permeance)
+    return w.length * hs[0] - w.tube * phi, shells(w.rate) * (hs[:-1] - hs[1:])
+
+
 def wall_eddy_impedance(design, omega):
     """Z(jw) (A/Wb, complex; numpy, not traced): the MMF the body's tube wall takes per unit flux
     Phi e^{jwt} returning through it, from the exact radial diffusion in the linear steel

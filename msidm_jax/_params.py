@@ -128,7 +128,7 @@ class Rod(_Group):
 
 
 RETURN_PATHS = ("effective", "geometry")
-EDDY_MODELS = ("none", "lumped")
+EDDY_MODELS = ("none", "lumped", "diffusion")
 
 
 class Coil(_Group):
@@ -141,7 +141,9 @@ class Coil(_Group):
 
     ``eddy``: ``none`` (default), no eddy currents; ``lumped``, the eddy currents of the rod
     (material.conductivity) and of the body's tube wall (housing.conductivity) as one shorted
-    secondary of the coil (docs/model.md, "Eddy currents").
+    secondary of the coil (docs/model.md, "Eddy currents"); ``diffusion``, the rod's as in
+    ``lumped`` and the tube wall's flux diffusing through ``_magnetics.WALL_SHELLS`` shells (states
+    of the model; an amplifier, not the ideal source).
     """
 
     group_name: ClassVar[str] = "coil"
@@ -531,6 +533,16 @@ class Design(eqx.Module):
                 f"material.coupling = {self.material.coupling!r} with coil.eddy = {self.coil.eddy!r} is not "
                 "allowed: the coupled field rate carries no eddy branch; use coil.eddy = 'none' or "
                 "material.coupling = 'none' (docs/model.md, Known limitations)")
+        if self.coil.eddy == "diffusion" and self.amplifier.mode == "ideal":
+            raise ParameterError(
+                "coil.eddy = 'diffusion' with amplifier.mode = 'ideal' is not allowed: the ideal source's eddy "
+                "relaxation (its rate cap) is written for the lumped conductance only; use amplifier.mode = "
+                "'current' or 'voltage', or coil.eddy = 'lumped'")
+        sig = self.housing.conductivity
+        if self.coil.eddy == "diffusion" and not isinstance(sig, jax.core.Tracer) and np.any(np.asarray(sig) <= 0):
+            raise ParameterError(
+                f"housing.conductivity = {np.min(sig):g} S/m with coil.eddy = 'diffusion': the wall's shells need a "
+                "conducting wall (> 0); use coil.eddy = 'lumped' for an insulating body")
         if self.winding.mode == "geometry":
             from ._winding import window_error
 

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from . import _metrics
 from ._drive import REST_CHECK, command, current, cycle_phases, kink_times, rest_phase
 from ._dynamics import (State, coefficients, rest_state, rhs, rod_field_of, rod_force, rod_tension_demand,
-                        slider_friction, state_electrics, vector_field)
+                        slider_friction, stack_state, state_electrics, unstack_state, vector_field)
 
 SOLVERS = {
     "tsit5": diffrax.Tsit5,     # explicit adaptive (default)
@@ -90,11 +90,13 @@ def save_times(drive, n_cycles: int, samples_per_cycle: int):
     return jnp.append(ts, n_cycles / drive.frequency)
 
 
-def _tolerance_scales(atol, atol_velocity, atol_field):
+def _tolerance_scales(atol, atol_velocity, atol_field, atol_flux=None):
     """Per-field factors s: the solver integrates y / s with one absolute tolerance ``atol``,
-    which is then ``atol_velocity`` on velocities and ``atol_field`` on the rod field."""
+    which is then ``atol_velocity`` on velocities, ``atol_field`` on the rod field and (with the
+    wall's shells, ``atol_flux`` not None) ``atol_flux`` on their fluxes."""
     v = 1.0 if atol_velocity is None else atol_velocity / atol
-    return State(x=1.0, v=v, y=1.0, w=v, z=1.0, b=1.0, field=atol_field / atol)
+    return State(x=1.0, v=v, y=1.0, w=v, z=1.0, b=1.0, field=atol_field / atol,
+                 wall=None if atol_flux is None else atol_flux / atol)
 
 
 def _field(t, y, args):
@@ -138,6 +140,7 @@ def simulate(
     atol: float = 1e-12,
     atol_velocity: float | None = None,
     atol_field: float = 1e-6,
+    atol_flux: float = 1e-14,
     max_steps: int = 2**20,
     friction: bool = True,
     adjoint: diffrax.AbstractAdjoint | None = None,
@@ -150,7 +153,8 @@ def simulate(
     solves are reported in ``status`` (never raised), so a batch keeps its good lanes.
     Absolute tolerances: ``atol`` (m) on positions, the bristle deflection and the backward
     travel (the default 1 pm suits micrometre steps), ``atol_velocity`` (m/s; default: the same
-    number as ``atol``) on velocities, ``atol_field`` (A/m) on the rod field.
+    number as ``atol``) on velocities, ``atol_field`` (A/m) on the rod field, ``atol_flux`` (Wb) on
+    the tube wall's shell fluxes (coil.eddy = 'diffusion').
     ``track_tension``: take ``preload_needed`` and the staircase's departure over every solver
     step (a buffer of ``max_steps`` values), not only over the saved samples. ``position_at``: times from the start (s, sorted,
     within the run) at which the slider position is also returned (``Simulation.position_at``),
@@ -173,7 +177,7 @@ def simulate(
     jumps = kinks[1:n_cycles * n_kinks]
     controller = diffrax.ClipStepSizeController(
         diffrax.PIDController(rtol=rtol, atol=atol), jump_ts=None if drive.waveform == "sine" else jumps)
-    scales = _tolerance_scales(atol, atol_velocity, atol_field)
+    scales = _tolerance_scales(atol, atol_velocity, atol_field, atol_flux if p.electric.wall is not None else None)
     y0 = jax.tree.map(jnp.divide, rest_state(design, p, t0), scales)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_field if drive.waveform != "sine" else _smooth_field),
@@ -193,6 +197,8 @@ def simulate(
         throw=False,
     )
     ys = jax.tree.map(jnp.multiply, sol.ys[0], scales)
+    if ys.wall is not None:  # saved (time, shell): the shell axis first, as the state's
+        ys = ys._replace(wall=jnp.moveaxis(ys.wall, -1, 0))
     demand = rod_tension_demand(ys, p)
     demand_low = demand
     t_points, x_points = ts, ys.x
@@ -202,7 +208,7 @@ def simulate(
         demand_low = jnp.concatenate([demand_low, jnp.where(jnp.isfinite(step_demand), step_demand, jnp.inf)])
         t_points, x_points = jnp.concatenate([ts, sol.ts[3]]), jnp.concatenate([ys.x, step_x])
     x_check = jnp.concatenate([jnp.zeros((1,)), sol.ys[1]])
-    finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in ys]))
+    finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(ys)]))
     boundary = jnp.arange(n_cycles + 1) * samples_per_cycle
     # the staircase over the saved samples and (with track_tension) every solver step, as the engine's
     spread = _metrics.departure_range(t_points, x_points, ts[boundary], ys.x[boundary], 1.0 / drive.frequency)
@@ -244,6 +250,6 @@ def ode_system(design, n_cycles: int):
     stops = np.append(stops, t_start + n_cycles * period)
 
     def f(t, y, t_piece):
-        return jnp.stack(list(rhs(State(*y), command(t, design.drive, t_piece), p)))
+        return stack_state(rhs(unstack_state(y), command(t, design.drive, t_piece), p))
 
-    return f, jnp.stack(list(rest_state(design, p, t_start))), stops
+    return f, stack_state(rest_state(design, p, t_start)), stops

@@ -16,7 +16,7 @@ from scipy.special import jn_zeros
 
 import msidm_jax as mj
 from msidm_jax import _dynamics, _electrics
-from msidm_jax._magnetics import langevin_pair
+from msidm_jax._magnetics import WALL_SHELLS, langevin_pair
 
 from simhelpers import jitted_simulate, stack_designs, with_params
 
@@ -116,6 +116,67 @@ def test_wall_share_of_a_sinusoid():
         mj.wall_share(with_params(d, **{"housing.conductivity": 0.0}), flux, period)
     with pytest.raises(ValueError, match="period = -0.1"):
         mj.wall_share(d, flux, -0.1)
+
+
+def _ladder_impedance(design, w):
+    """Z(jw) of the wall's shells (coil.eddy = 'diffusion') as the model integrates them: _magnetics.wall_rates
+    linearised (it is linear in the rod flux and the shells' fluxes), plus the static tube reluctance it is
+    the excess over and the bore's half shell, a conductance across the EMF (in q)."""
+    from msidm_jax._magnetics import wall_ladder, wall_rates
+
+    lad = wall_ladder(design)
+    k = lad.rate.shape[-1]
+    jac = jax.jacfwd(lambda phi, psi: wall_rates(phi, psi, lad), argnums=(0, 1))(jnp.float64(0.0), jnp.zeros(k))
+    (d_mmf_phi, d_mmf_psi), (d_psi_phi, d_psi_psi) = (np.asarray(a) for a in jac[0]), (np.asarray(a) for a in jac[1])
+    out = []
+    for wi in np.atleast_1d(w):
+        psi = np.linalg.solve(1j * wi * np.eye(k) - d_psi_psi, d_psi_phi)
+        out.append(float(lad.tube) + d_mmf_phi + d_mmf_psi @ psi + 1j * wi * float(lad.bore))
+    return np.array(out)
+
+
+def test_wall_shells_against_the_exact_diffusion():
+    """coil.eddy = 'diffusion': the wall's WALL_SHELLS shells against its exact radial diffusion
+    (wall_eddy_impedance), over steel permeabilities 100-1000: the tube's reluctance at DC, the eddy part
+    Z - Z(0) within 2.5 % up to 10 Hz, 9 % at the current fall's 455 Hz and 14 % at 1 kHz (an overestimate:
+    the bore shell is 0.18 mm at mu_s = 400, set by the engine's step, not by accuracy); the lumped wall,
+    one mode, is 15x too strong at 455 Hz. At rest the shells carry the DC distribution: no excess MMF."""
+    from msidm_jax._magnetics import wall_ladder, wall_rates
+
+    for mu in (100.0, 400.0, 1000.0):
+        d = with_params(mj.preset("zhao2018"), **{"coil.eddy": "diffusion", "housing.permeability": mu})
+        z0 = mj.wall_eddy_impedance(d, 0.0)
+        assert _ladder_impedance(d, 0.0)[0] == pytest.approx(z0, rel=1e-9)
+        f = np.array([0.1, 1.0, 10.0, 455.0, 1000.0])
+        exact = mj.wall_eddy_impedance(d, 2 * math.pi * f) - z0
+        ratio = np.abs((_ladder_impedance(d, 2 * math.pi * f) - z0) / exact)
+        assert np.all(ratio[:3] < 1.025) and ratio[3] < 1.09 and ratio[4] < 1.14, (mu, ratio)
+        assert np.all(ratio > 0.99), (mu, ratio)
+        lad = wall_ladder(d)
+        phi = 3e-5
+        mmf, dpsi = wall_rates(jnp.float64(phi), lad.rest * phi, lad)
+        h_wall = float(lad.tube) * phi / float(lad.length)  # the uniform field at DC
+        assert abs(float(mmf)) < 1e-9 * float(lad.tube) * phi
+        assert np.all(np.abs(np.asarray(dpsi)) < 1e-9 * np.asarray(lad.rate) * h_wall)
+    d = with_params(mj.preset("zhao2018"), **LUMPED)
+    w = 2 * math.pi * 455.0
+    lumped = 1j * w * float(mj.eddy_conductances(d).wall)
+    assert abs(lumped) > 10 * abs(mj.wall_eddy_impedance(d, w) - mj.wall_eddy_impedance(d, 0.0))
+
+
+def test_diffusion_option_needs_an_amplifier_and_keeps_the_default():
+    with pytest.raises(mj.ParameterError, match="coil.eddy = 'diffusion' with amplifier.mode = 'ideal'"):
+        with_params(mj.preset("paper"), **{"coil.eddy": "diffusion"})
+    with pytest.raises(mj.ParameterError, match="housing.conductivity = 0 S/m with coil.eddy = 'diffusion'"):
+        with_params(mj.preset("zhao2018"), **{"coil.eddy": "diffusion", "housing.conductivity": 0.0})
+    d = with_params(mj.preset("zhao2018"), **{"coil.eddy": "diffusion"})
+    p = _dynamics.coefficients(d)
+    s = _dynamics.rest_state(d, p)
+    assert s.wall.shape == (WALL_SHELLS - 1,) and _dynamics.rest_state(mj.preset("zhao2018"), _dynamics.coefficients(
+        mj.preset("zhao2018"))).wall is None
+    assert _dynamics.unstack_state(_dynamics.stack_state(s)).wall.shape == s.wall.shape
+    with pytest.raises(ValueError, match="engine_inputs: coil.eddy = 'diffusion'"):
+        mj.engine_inputs(mj.broadcast_design(d, 1), 2)
 
 
 def _field_step(design, current, t_end):
@@ -226,7 +287,8 @@ def test_zhao2018_steps_and_engine_steps_per_cycle():
     shrinks the 10 Hz 0.4 A step."""
     n = 6
     rows = {}
-    for name, extra in (("none", {}), ("rod", {**LUMPED, "housing.conductivity": 0.0}), ("lumped", LUMPED)):
+    for name, extra in (("none", {}), ("rod", {**LUMPED, "housing.conductivity": 0.0}), ("lumped", LUMPED),
+                        ("diffusion", {"coil.eddy": "diffusion"})):
         ds = [with_params(mj.preset("zhao2018"), **extra, **{"drive.frequency": f, "drive.current_max": i})
               for f, i in CASES]
         r = mj.simulate_batch(stack_designs(ds), n, n_transient=1, lanes=3)
@@ -237,15 +299,20 @@ def test_zhao2018_steps_and_engine_steps_per_cycle():
                   f"staircase {si:.3f}  status {s}")
     assert np.all(np.asarray(rows["lumped"].num_steps) <= np.asarray(rows["none"].num_steps))
     assert np.all(np.asarray(rows["rod"].num_steps) <= np.asarray(rows["none"].num_steps))
+    assert np.all(np.asarray(rows["diffusion"].num_steps) <= np.asarray(rows["none"].num_steps))
     assert float(rows["lumped"].steady_step[0]) < 0.5 * float(rows["none"].steady_step[0])
+    # the diffusing wall is weaker than the lumped one at the fall (its skin): the 0.4 A step lies between
+    assert (float(rows["lumped"].steady_step[0]) < float(rows["diffusion"].steady_step[0])
+            < float(rows["rod"].steady_step[0]))
 
 
 @pytest.mark.slow
 def test_both_drivers_agree_with_the_option():
-    """simulate (diffrax) and simulate_batch (engine) on the option: zhao2018 (current mode), 10 Hz 4 A:
-    steady steps within max(1 %, 10 nm). (The ideal source's capped rate lives in the one rhs both
+    """simulate (diffrax) and simulate_batch (engine) on the option (lumped, and the wall's shells):
+    zhao2018 (current mode), 10 Hz 4 A: steady steps within max(1 %, 10 nm). (The ideal source's capped rate lives in the one rhs both
     drivers call; it is checked against its own limits by test_ideal_source_rate_is_capped_and_keeps_the_steady_lag.)"""
-    designs = [with_params(mj.preset("zhao2018"), **LUMPED, **{"drive.current_max": 4.0})]
+    designs = [with_params(mj.preset("zhao2018"), **eddy, **{"drive.current_max": 4.0})
+               for eddy in (LUMPED, {"coil.eddy": "diffusion"})]
     n = 4
     for d in designs:  # the amplifier's mode is static: one batch each
         batch = mj.simulate_batch(stack_designs([d]), n, n_transient=1, lanes=1)
@@ -270,6 +337,11 @@ def test_cli_summary_reports_the_option(capsys):
     print_coil_and_masses(extra)
     assert "eddy currents     lumped: G rod 5.31e+03 + wall 4.12e+04 S (across the coil 16.6 ohm)" in capsys.readouterr().out
     assert coil_and_masses(build_design("zhao2018", {}))["coil"]["eddy"] == "none"
+    extra = coil_and_masses(build_design("zhao2018", {}, eddy="diffusion"))
+    assert extra["coil"]["eddy"] == "diffusion" and extra["coil"]["eddy_wall_shells"] == WALL_SHELLS
+    print_coil_and_masses(extra)
+    assert "eddy currents     diffusion: G rod 5.31e+03 S (lumped), the wall's flux diffusing through 12 shells" in \
+        capsys.readouterr().out
 
 
 def test_cli_simulate_flag(monkeypatch):

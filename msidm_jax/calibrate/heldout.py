@@ -36,6 +36,7 @@ OPTION_SETS = {
     "return_path_geometry": {"coil.return_path": "geometry"},
     "eddy_lumped": {"coil.eddy": "lumped"},
     "eddy_rod": {"coil.eddy": "lumped", "housing.conductivity": 0.0},  # the rod's eddy currents alone: the lower bound
+    "eddy_diffusion": {"coil.eddy": "diffusion"},  # the rod's lumped, the tube wall's flux diffusing through its shells
     "magnetoelastic": {"material.coupling": "magnetoelastic"},
 }
 

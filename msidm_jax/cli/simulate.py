@@ -52,9 +52,10 @@ def add_parser(sub):
                         "in the magnetization (Villari) and a modulus that follows the magnetization (Delta-E) "
                         "(sets material.coupling; docs/model.md)")
     s.add_argument("--eddy", choices=OPT["coil.eddy"],
-                   help="eddy currents in the rod and the body's tube wall: none (default) or one lumped shorted "
-                        "secondary of the coil (sets coil.eddy; material.conductivity, housing.conductivity; "
-                        "docs/model.md)")
+                   help="eddy currents in the rod and the body's tube wall: none (default), lumped (one shorted "
+                        "secondary of the coil) or diffusion (the rod's lumped, the wall's flux diffusing through "
+                        "its shells; an amplifier, not the ideal source) (sets coil.eddy; material.conductivity, "
+                        "housing.conductivity; docs/model.md)")
     s.add_argument("--load", type=number, metavar="N",
                    help="axial load on the slider, N, positive against forward motion (sets load.force)")
     s.add_argument("--inclination", type=number, metavar="DEG",
@@ -161,14 +162,17 @@ def return_path_summary(design):
 
 
 def eddy_summary(design):
-    """coil.eddy, and with 'lumped' the eddy conductances (S) and the rod's own lag at H = 0 (``_magnetics``)."""
-    from .._magnetics import eddy_conductances, eddy_time_constant
+    """coil.eddy, and with 'lumped' or 'diffusion' the eddy conductances (S; with 'diffusion' the wall's
+    is its first moment, carried by its shells) and the rod's own lag at H = 0 (``_magnetics``)."""
+    from .._magnetics import WALL_SHELLS, eddy_conductances, eddy_time_constant
 
     out = {"eddy": design.coil.eddy}
-    if design.coil.eddy == "lumped":
+    if design.coil.eddy in ("lumped", "diffusion"):
         g = eddy_conductances(design)
         out["eddy_conductance_S"] = {"rod": float(g.rod), "wall": float(g.wall)}
         out["eddy_rod_time_constant_s"] = float(eddy_time_constant(0.0, design))
+    if design.coil.eddy == "diffusion":
+        out["eddy_wall_shells"] = WALL_SHELLS
     return out
 
 
@@ -205,6 +209,11 @@ def print_coil_and_masses(extra):
         g, n2 = c["eddy_conductance_S"], c["turns"] ** 2
         print(f"eddy currents     lumped: G rod {g['rod']:.3g} + wall {g['wall']:.3g} S (across the coil "
               f"{n2 / max(g['rod'] + g['wall'], 1e-300):.3g} ohm), rod's own lag at H = 0 "
+              f"{c['eddy_rod_time_constant_s'] * 1e3:.3g} ms")
+    elif c["eddy"] == "diffusion":
+        g = c["eddy_conductance_S"]
+        print(f"eddy currents     diffusion: G rod {g['rod']:.3g} S (lumped), the wall's flux diffusing through "
+              f"{c['eddy_wall_shells']} shells (its first moment {g['wall']:.3g} S), rod's own lag at H = 0 "
               f"{c['eddy_rod_time_constant_s'] * 1e3:.3g} ms")
     rise = "runaway (no steady state)" if c["temperature_rise"] is None else \
         f"+{c['temperature_rise']:.0f} K steady ({c['hot_power']:.3g} W hot, time constant {c['thermal_time_constant'] / 60:.0f} min)"
