@@ -19,8 +19,8 @@ K_a lambda l_r = K_a l_r lambda_s L(k H)^2 (eq. 6-7, 11 corrected) follows from 
 
 State (``State``): X, V slider position and velocity; Y, W counter-mass position and velocity;
 z LuGre bristle deflection; b = integral of max(-V, 0) dt, the slider's backward travel; H the
-rod field; with coil.eddy = 'diffusion' also the tube wall's shell fluxes (``wall``, K - 1 rows;
-``stack_state`` puts them after the seven).
+rod field; with coil.eddy = 'diffusion' a ``WallState``: those and the tube wall's shell fluxes
+(``wall``, K - 1 rows; ``stack_state`` puts them after the seven).
 """
 
 from __future__ import annotations
@@ -44,21 +44,43 @@ class State(NamedTuple):
     z: Any      # LuGre bristle deflection, m
     b: Any      # backward travel of the slider, m
     field: Any  # rod field H, A/m
-    wall: Any = None  # coil.eddy = 'diffusion': (K-1, ...) the return flux outside each shell boundary of the tube wall, Wb
 
 
-N_ROWS = len(State._fields) - 1  # the state's rows without the wall's
+class WallState(NamedTuple):
+    """``State`` with the tube wall's shells (coil.eddy = 'diffusion'): State's fields, then ``wall``."""
+
+    x: Any
+    v: Any
+    y: Any
+    w: Any
+    z: Any
+    b: Any
+    field: Any
+    wall: Any  # (K-1, ...) the return flux outside each shell boundary of the tube wall, Wb
 
 
-def stack_state(s: State):
+N_ROWS = len(State._fields)  # the state's rows without the wall's
+
+
+def make_state(wall=None, **fields):
+    """A ``State``, or a ``WallState`` where ``wall`` is given."""
+    return State(**fields) if wall is None else WallState(**fields, wall=wall)
+
+
+def wall_of(s):
+    """The wall's shell fluxes of a state, or None."""
+    return getattr(s, "wall", None)
+
+
+def stack_state(s):
     """The state as one (rows, ...) array: State's fields in order, then the wall's K - 1 rows (if any)."""
-    rows = jnp.stack([getattr(s, f) for f in State._fields[:N_ROWS]])
-    return rows if s.wall is None else jnp.concatenate([rows, s.wall])
+    rows = jnp.stack([getattr(s, f) for f in State._fields])
+    return rows if wall_of(s) is None else jnp.concatenate([rows, s.wall])
 
 
-def unstack_state(y) -> State:
+def unstack_state(y):
     """``stack_state``'s inverse."""
-    return State(*y[:N_ROWS], wall=y[N_ROWS:] if y.shape[0] > N_ROWS else None)
+    return make_state(**dict(zip(State._fields, y[:N_ROWS])), wall=y[N_ROWS:] if y.shape[0] > N_ROWS else None)
 
 
 class Coefficients(NamedTuple):
@@ -126,7 +148,7 @@ def rhs(s: State, command, p: Coefficients) -> State:
     """
     dwall = None
     if p.coupling is None:
-        f_drive, dfield, dwall = magnetic_rates(s.field, command, p, s.wall)
+        f_drive, dfield, dwall = magnetic_rates(s.field, command, p, wall_of(s))
         f_int = internal_force(f_drive, s.y - s.x, s.w - s.v, p.k, p.c)
     else:
         rod = _magnetoelastic.coupled_rod(s.field, s.y - s.x, s.w - s.v, p.magnetic, p.coupling, p.c, p.c_rod)
@@ -137,13 +159,13 @@ def rhs(s: State, command, p: Coefficients) -> State:
     if p.coupling is not None:
         dfield = _magnetoelastic.coupled_field_rate(rod, s.w - s.v, dw - dv, command, p.magnetic, p.electric,
                                                     p.amplifier.mode, p.coupling, p.c_rod)[0]
-    return State(x=s.v, v=dv, y=s.w, w=dw, z=dz, b=jnp.maximum(-s.v, 0.0), field=dfield, wall=dwall)
+    return make_state(x=s.v, v=dv, y=s.w, w=dw, z=dz, b=jnp.maximum(-s.v, 0.0), field=dfield, wall=dwall)
 
 
 def field_rate_at(s: State, command, p: Coefficients):
     """d(field)/dt of a state (the batch engine's FSAL after a kink): the uncoupled dH/dt needs only H."""
     if p.coupling is None:
-        return magnetic_rates(s.field, command, p, s.wall)[1]
+        return magnetic_rates(s.field, command, p, wall_of(s))[1]
     return rhs(s, command, p).field
 
 
@@ -157,7 +179,7 @@ def rod_field_of(s: State, p: Coefficients):
 def state_electrics(s: State, command, p: Coefficients):
     """(coil current i in A, coil voltage v in V) of a state (``_electrics.electrics``)."""
     if p.coupling is None:
-        return electrics(s.field, command, p.magnetic, p.electric, p.amplifier.mode, s.wall)
+        return electrics(s.field, command, p.magnetic, p.electric, p.amplifier.mode, wall_of(s))
     d = rhs(s, command, p)
     rod = _magnetoelastic.coupled_rod(s.field, s.y - s.x, s.w - s.v, p.magnetic, p.coupling, p.c, p.c_rod)
     return _magnetoelastic.coupled_electrics(rod, s.w - s.v, d.w - d.v, command, p.magnetic, p.electric,
@@ -221,7 +243,7 @@ def rest_state(design, p: Coefficients, t=0.0) -> State:
         w = p.electric.wall
         phi = w.rod_flux * (field + magnetization(field, design.material))
         wall = jnp.moveaxis(w.rest, -1, 0) * phi[None]
-    s = State(x=zero, v=zero, y=zero, w=zero, z=zero, b=zero, field=field, wall=wall)
+    s = make_state(x=zero, v=zero, y=zero, w=zero, z=zero, b=zero, field=field, wall=wall)
     fr = p.friction
     hold = (p.accel_slider / p.inv_m_slider + p.accel_counter / p.inv_m_counter) / fr.s0
     z_max = jnp.where(fr.on, (fr.g_c + fr.g_d) / fr.s0, 0.0)

@@ -17,8 +17,8 @@ import jax.numpy as jnp
 
 from . import _metrics
 from ._drive import REST_CHECK, command, current, cycle_phases, kink_times, rest_phase
-from ._dynamics import (State, coefficients, rest_state, rhs, rod_field_of, rod_force, rod_tension_demand,
-                        slider_friction, stack_state, state_electrics, unstack_state, vector_field)
+from ._dynamics import (coefficients, make_state, rest_state, rhs, rod_field_of, rod_force, rod_tension_demand,
+                        slider_friction, stack_state, state_electrics, unstack_state, vector_field, wall_of)
 
 SOLVERS = {
     "tsit5": diffrax.Tsit5,     # explicit adaptive (default)
@@ -95,8 +95,8 @@ def _tolerance_scales(atol, atol_velocity, atol_field, atol_flux=None):
     which is then ``atol_velocity`` on velocities, ``atol_field`` on the rod field and (with the
     wall's shells, ``atol_flux`` not None) ``atol_flux`` on their fluxes."""
     v = 1.0 if atol_velocity is None else atol_velocity / atol
-    return State(x=1.0, v=v, y=1.0, w=v, z=1.0, b=1.0, field=atol_field / atol,
-                 wall=None if atol_flux is None else atol_flux / atol)
+    return make_state(x=1.0, v=v, y=1.0, w=v, z=1.0, b=1.0, field=atol_field / atol,
+                      wall=None if atol_flux is None else atol_flux / atol)
 
 
 def _field(t, y, args):
@@ -197,7 +197,7 @@ def simulate(
         throw=False,
     )
     ys = jax.tree.map(jnp.multiply, sol.ys[0], scales)
-    if ys.wall is not None:  # saved (time, shell): the shell axis first, as the state's
+    if wall_of(ys) is not None:  # saved (time, shell): the shell axis first, as the state's
         ys = ys._replace(wall=jnp.moveaxis(ys.wall, -1, 0))
     demand = rod_tension_demand(ys, p)
     demand_low = demand

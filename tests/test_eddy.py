@@ -172,8 +172,9 @@ def test_diffusion_option_needs_an_amplifier_and_keeps_the_default():
     d = with_params(mj.preset("zhao2018"), **{"coil.eddy": "diffusion"})
     p = _dynamics.coefficients(d)
     s = _dynamics.rest_state(d, p)
-    assert s.wall.shape == (WALL_SHELLS - 1,) and _dynamics.rest_state(mj.preset("zhao2018"), _dynamics.coefficients(
-        mj.preset("zhao2018"))).wall is None
+    assert s.wall.shape == (WALL_SHELLS - 1,)
+    plain = _dynamics.rest_state(mj.preset("zhao2018"), _dynamics.coefficients(mj.preset("zhao2018")))
+    assert type(plain) is _dynamics.State and len(plain) == 7  # the default state keeps its seven fields
     assert _dynamics.unstack_state(_dynamics.stack_state(s)).wall.shape == s.wall.shape
     with pytest.raises(ValueError, match="engine_inputs: coil.eddy = 'diffusion'"):
         mj.engine_inputs(mj.broadcast_design(d, 1), 2)
