@@ -379,7 +379,9 @@ def test_every_static_option_is_a_base_option_of_a_sweep():
     assert {"coil.return_path", "friction.model"} <= set(STATIC_OPTIONS)
     for name, choices in STATIC_OPTIONS.items():
         choice = [c for c in choices if c != "arbitrary"][-1]  # an arbitrary waveform also needs its samples
-        cfg = parse_config(f'[sweep]\nname = "s"\ncycles = 2\n[base]\n"{name}" = "{choice}"\n'
+        # coil.eddy = 'diffusion' needs an amplifier (the default source is ideal)
+        extra = '"amplifier.mode" = "current"\n' if (name, choice) == ("coil.eddy", "diffusion") else ""
+        cfg = parse_config(f'[sweep]\nname = "s"\ncycles = 2\n[base]\n"{name}" = "{choice}"\n{extra}'
                            '[[variants]]\n"drive.frequency" = 10.0\n')
         assert mj.get_param(cfg.design, name) == choice, name
     with pytest.raises(mj.ConfigError, match="coil.return_path"):
