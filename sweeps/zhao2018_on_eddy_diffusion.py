@@ -1,0 +1,55 @@
+"""zhao2018's own targets (the two 10 Hz steps and the stick-slip conditions up to 120 Hz) fitted on the
+physics option coil.eddy = 'diffusion', from its held-out fit (docs/heldout/heldout.json), and its
+predictions: the first step of making that option the default (issue 16, point 5). Writes nothing.
+
+    python sweeps/zhao2018_on_eddy_diffusion.py [--max-steps 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from msidm_jax.calibrate import heldout, run  # noqa: E402
+from msidm_jax.calibrate.fit import fit  # noqa: E402
+from msidm_jax.calibrate.problem import design_of  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--max-steps", type=int, default=30, help="Levenberg-Marquardt steps at most (default 30)")
+    args = ap.parse_args(argv)
+    if args.max_steps < 1:
+        ap.error(f"--max-steps {args.max_steps}: must be >= 1")
+    t0 = time.perf_counter()
+    entry = json.loads((REPO / "docs/heldout/heldout.json").read_text())["option_sets"]["eddy_diffusion"]
+    held = heldout.heldout_problem(entry["overrides"])
+    base = design_of(held, np.array([f["value"] for f in entry["fitted"]]))
+    # a Problem's base is static (hashed): plain floats, not JAX scalars
+    base = jax.tree.map(lambda a: np.float64(a) if isinstance(a, jax.Array) and a.ndim == 0 else a, base)
+    problem = dataclasses.replace(run.paper_problem(base), start_from_base=True)
+    res = fit(problem, starts=1, max_steps=args.max_steps, log=lambda *a: print(*a, flush=True))
+    for p, v in zip(problem.parameters, res.values):
+        print(f"  {p.name:32s} {float(v):.6g} {p.unit}")
+    print(f"residuals (sigma): {', '.join(f'{r:+.4f}' for r in np.asarray(res.residuals))}; cost {res.cost:.4g}")
+    pred = heldout.predict(design_of(problem, jax.numpy.asarray(res.values)), heldout.FULL)
+    print(f"predicted: 120 Hz index {pred['staircase_120Hz']['index']:.3f}, 20 Hz index "
+          f"{pred['staircase_20Hz']['index']:.3f}, staircase frequency {pred['staircase_frequency_Hz']:.0f} Hz; "
+          f"fitted: stick-slip lost at {pred['max_working_frequency_Hz']:.1f} Hz")
+    print(f"{time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
