@@ -144,3 +144,38 @@ def test_eddy_wall_scan_checks_its_fractions_and_passes_one_option_set_each(monk
     assert seen["sets"] == {"eddy_wall_0.25": {"coil.eddy": "lumped", "housing.conductivity": 0.25 * sigma}}
     assert not seen["settings"].sensor and seen["settings"].regime_models == ()
     assert heldout.OPTION_SETS == registry  # the shipped option sets are left as they are
+
+
+def test_zhao2018_on_eddy_diffusion_fits_zhao2018s_targets_from_the_heldout_fit(monkeypatch, capsys):
+    """sweeps/zhao2018_on_eddy_diffusion.py: --max-steps below 1 is refused (exit 2); it fits zhao2018's own
+    targets (steps and stick-slip) on coil.eddy = 'diffusion', starting from the held-out fit's values
+    (the fit itself is the script's run, docs/calibration.md)."""
+    import runpy
+    import types
+    from pathlib import Path
+
+    script = runpy.run_path(str(Path(__file__).resolve().parents[1] / "sweeps" / "zhao2018_on_eddy_diffusion.py"))
+    with pytest.raises(SystemExit) as exc:
+        script["main"](["--max-steps", "0"])
+    assert exc.value.code == 2
+    seen = {}
+
+    from msidm_jax.calibrate.problem import current_values
+
+    def fake_fit(problem, starts, max_steps, log):
+        seen.update(problem=problem, starts=starts, max_steps=max_steps)
+        return types.SimpleNamespace(values=np.asarray(current_values(problem)), residuals=[0.0] * 6, cost=0.0)
+
+    monkeypatch.setitem(script["main"].__globals__, "fit", fake_fit)
+    monkeypatch.setattr(heldout, "predict", lambda design, settings: dict(
+        staircase_120Hz=dict(index=1.0), staircase_20Hz=dict(index=0.7), staircase_frequency_Hz=200.0,
+        max_working_frequency_Hz=120.0))
+    assert script["main"](["--max-steps", "3"]) == 0
+    p = seen["problem"]
+    assert p.base.coil.eddy == "diffusion" and p.base.amplifier.mode == "current" and p.start_from_base
+    assert p.targets.stick_slip and len(p.targets.steps) == 2 and seen["max_steps"] == 3 and seen["starts"] == 1
+    entry = json.loads((Path(__file__).resolve().parents[1] / "docs/heldout/heldout.json").read_text())
+    fitted = [f["value"] for f in entry["option_sets"]["eddy_diffusion"]["fitted"]]
+    assert [f["name"] for f in entry["option_sets"]["eddy_diffusion"]["fitted"]] == [q.name for q in p.parameters]
+    np.testing.assert_allclose(current_values(p), fitted, rtol=1e-12)  # the start: the held-out fit
+    assert "120 Hz index 1.000" in capsys.readouterr().out
