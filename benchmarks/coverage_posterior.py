@@ -3,7 +3,7 @@
     python benchmarks/coverage_posterior.py [--seeds 100] [--first-seed 0] [--sigma-nm 52] [--level 0.9]
 
 ``calibrate.coverage.synthetic_coverage`` on ``calibrate.coverage.synthetic_problem``: the return
-path and the prestress of preset zhao2018 at known values (45, 2.2e6 N/m), four steps (0.4, 1.6,
+path and the prestress of preset zhao2018_lugre at known values (45, 2.2e6 N/m), four steps (0.4, 1.6,
 4 A at 40 Hz; 4 A at 80 Hz) plus Gaussian noise of sigma each, fitted seed after seed
 (Levenberg-Marquardt), each fit's Laplace posterior (``calibrate.posterior.laplace``) asked for
 its central interval. Prints, per parameter, the coverage with Wilson's 95 % interval and the mean

@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 import msidm_jax as mj  # noqa: E402
 from msidm_jax.calibrate import posterior  # noqa: E402
 from msidm_jax.calibrate import problem as cp  # noqa: E402
-from msidm_jax.calibrate.run import paper_problem  # noqa: E402
+from msidm_jax.calibrate.run import paper_problem, static_options  # noqa: E402
 
 EXTRA = {
     "paper data": (),
@@ -40,10 +40,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sigma-nm", type=float, default=52.0)
     ap.add_argument("--resistance-percent", type=float, default=1.0)
+    ap.add_argument("--preset", default="zhao2018", help="a preset calibrated to the paper (default zhao2018; the "
+                    "docs' numbers are of zhao2018_lugre)")
     args = ap.parse_args(argv)
-    base = mj.set_params(mj.preset("paper"), **{"amplifier.mode": "current"})
+    base = mj.set_params(mj.preset("paper"), **static_options(mj.preset(args.preset)))  # the preset's physics
     paper = paper_problem(base)
-    values = cp.current_values(paper, mj.preset("zhao2018"))
+    values = cp.current_values(paper, mj.preset(args.preset))
     lo = np.array([p.lo for p in paper.parameters])
     hi = np.array([p.hi for p in paper.parameters])
     _, s0 = posterior.prior_log(lo, hi)

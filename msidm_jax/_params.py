@@ -532,12 +532,14 @@ class Design(eqx.Module):
             raise ParameterError(
                 f"material.coupling = {self.material.coupling!r} with coil.eddy = {self.coil.eddy!r} is not "
                 "allowed: the coupled field rate carries no eddy branch; use coil.eddy = 'none' or "
-                "material.coupling = 'none' (docs/model.md, Known limitations)")
+                "material.coupling = 'none' (preset zhao2018_lugre: zhao2018 without eddy currents; docs/model.md, "
+                "Known limitations)")
         if self.coil.eddy == "diffusion" and self.amplifier.mode == "ideal":
             raise ParameterError(
                 "coil.eddy = 'diffusion' with amplifier.mode = 'ideal' is not allowed: the ideal source's eddy "
                 "relaxation (its rate cap) is written for the lumped conductance only; use amplifier.mode = "
-                "'current' or 'voltage', or coil.eddy = 'lumped'")
+                "'current' or 'voltage', or coil.eddy = 'lumped' or 'none' (preset zhao2018_lugre: zhao2018 "
+                "without eddy currents)")
         sig = self.housing.conductivity
         if self.coil.eddy == "diffusion" and not isinstance(sig, jax.core.Tracer) and np.any(np.asarray(sig) <= 0):
             raise ParameterError(

@@ -39,6 +39,8 @@ FIGURES = ("trajectories_10Hz.png", "step_vs_current.png", "trajectories_20_120H
 DRAWS, QUICK_DRAWS = 200, 16
 TRAJECTORY_DRAWS, QUICK_TRAJECTORY_DRAWS = 18, 3  # 36 and 6 lanes: whole batches of the six trajectories
 BAND_FREQUENCIES = (20.0, 120.0)  # scanned exactly for the bands: the paper's Fig. 7
+# The shipped presets calibrated to the paper's results (their targets are fitted, never predicted).
+PAPER_CALIBRATED = ("zhao2018", "zhao2018_lugre")
 
 
 def _trajectories(design, cases, n_cycles, samples):
@@ -178,9 +180,10 @@ def reproduce(out_dir="reproduce", *, preset="zhao2018", quick=False, progress=N
     scan = scans["as calibrated"]
     scan_ideal = scans["ideal current source"]
     scan_rigid = scans["rigid bristles (no presliding dynamics)"]
+    scan_eddy = scans.get("no eddy currents")  # a design with eddy currents only
     f_max = max_working_frequency(scan)
     f_stair = staircase_frequency(scan)
-    verdict = mechanism_verdict(scan_ideal, scan_rigid)
+    verdict = mechanism_verdict(scan_ideal, scan_rigid, eddy=design.coil.eddy == "diffusion")
     bar.update()
     bar.set_postfix_str("identifiability and sensitivities")
     problem = paper_problem(design)
@@ -211,7 +214,7 @@ def reproduce(out_dir="reproduce", *, preset="zhao2018", quick=False, progress=N
     bar.set_postfix_str("figures and report")
     bands = None if pred is None else posterior_bands(pred, cb, fb, float(design.mechanics.preload))
     _figures(out, design, traj, currents, steps_i, slope, scan, scan_ideal, scan_rigid, f_max, f_stair, fitres, ident,
-             plotting, bands=bands, traj_bands=traj_bands)
+             plotting, bands=bands, traj_bands=traj_bands, scan_eddy=scan_eddy)
     s_min, s_max = float(steps_i[0]), float(steps_i[-1])
     status_20 = int(scan["status"][int(np.argmin(np.abs(freqs - 20.0)))])
     # (quantity, paper, model, unit, a target of zhao2018's calibration: fitted, not predicted, there, band key)
@@ -247,7 +250,10 @@ def reproduce(out_dir="reproduce", *, preset="zhao2018", quick=False, progress=N
                                 staircase_frequency_Hz=f_stair, staircase_threshold=STAIRCASE_CLEAR,
                                 sensor_resolution_m=SENSOR_RESOLUTION,
                                 ideal_source_status=scan_ideal["status"].tolist(),
-                                rigid_bristles_status=scan_rigid["status"].tolist()),
+                                rigid_bristles_status=scan_rigid["status"].tolist(),
+                                **({} if scan_eddy is None else dict(
+                                    no_eddy_status=scan_eddy["status"].tolist(),
+                                    no_eddy_staircase_index=scan_eddy["staircase_index"].tolist()))),
         stick_slip_at_20Hz=status_20 in (OK, NOT_STEADY), staircase_4A=staircase,
         stick_slip_lost_at_120Hz_20pc=bool(0.8 * PAPER["f_max"] <= f_max <= 1.2 * PAPER["f_max"]),
         mechanisms=mech, mechanism_verdict=verdict, f_max_elasticity=elasticity,
@@ -347,25 +353,28 @@ def _posterior_report(pred, post, bands, traj_bands) -> dict:
                                                           frequencies_Hz=list(BAND_FREQUENCIES)))
 
 
-def mechanism_verdict(scan_ideal, scan_rigid) -> str:
+def mechanism_verdict(scan_ideal, scan_rigid, eddy: bool = False) -> str:
     """Which mechanism ends stick-slip, from the frequency scans (``calibrate.run.mechanism_summary``)
-    with the amplifier (an ideal current source) and the bristle dynamics (rigid bristles) each switched off."""
+    with the amplifier (an ideal current source) and the bristle dynamics (rigid bristles) each switched off
+    (``eddy``: the ideal source's scan has no eddy currents either, coil.eddy = 'diffusion')."""
     from .calibrate.fit import max_working_frequency
 
+    src = "an ideal current source" + (" and no eddy currents" if eddy else "")
+    lag = "the amplifier's lag and the eddy currents" if eddy else "the amplifier's lag"
     lost_ideal = bool(np.any(scan_ideal["status"] == NO_STICK_SLIP))
     lost_rigid = bool(np.any(scan_rigid["status"] == NO_STICK_SLIP))
     top = float(scan_ideal["frequency"][-1])
     if lost_ideal and not lost_rigid:
-        return (f"The friction's presliding (bristle) dynamics: with an ideal current source stick-slip is still lost "
+        return (f"The friction's presliding (bristle) dynamics: with {src} stick-slip is still lost "
                 f"above {max_working_frequency(scan_ideal):.0f} Hz, with rigid bristles it holds up to {top:.0f} Hz.")
     if lost_rigid and not lost_ideal:
-        return (f"The coil and amplifier: with rigid bristles stick-slip is still lost above "
-                f"{max_working_frequency(scan_rigid):.0f} Hz, with an ideal current source it holds up to {top:.0f} Hz.")
+        return (f"The coil and amplifier{' with the eddy currents' if eddy else ''}: with rigid bristles stick-slip "
+                f"is still lost above {max_working_frequency(scan_rigid):.0f} Hz, with {src} it holds up to {top:.0f} Hz.")
     if lost_rigid and lost_ideal:
-        return (f"Neither alone: stick-slip is lost with an ideal current source (above "
+        return (f"Neither alone: stick-slip is lost with {src} (above "
                 f"{max_working_frequency(scan_ideal):.0f} Hz) and with rigid bristles (above "
                 f"{max_working_frequency(scan_rigid):.0f} Hz).")
-    return (f"Both together: switching off either the amplifier's lag or the bristle dynamics keeps stick-slip "
+    return (f"Both together: switching off either {lag} or the bristle dynamics keeps stick-slip "
             f"up to {top:.0f} Hz.")
 
 
@@ -374,9 +383,9 @@ def f_max_text(report):
 
 
 def basis(preset, target: bool) -> str:
-    """'fitted' for a number the preset was calibrated to (zhao2018: the paper's targets,
-    calibrate.problem.PAPER_TARGETS), else 'predicted': a fitted number is never a prediction."""
-    return "fitted (a calibration target)" if target and preset == "zhao2018" else "predicted"
+    """'fitted' for a number the preset was calibrated to (zhao2018 and zhao2018_lugre: the paper's
+    targets, calibrate.problem.PAPER_TARGETS), else 'predicted': a fitted number is never a prediction."""
+    return "fitted (a calibration target)" if target and preset in PAPER_CALIBRATED else "predicted"
 
 
 def _fmt(v, unit):
@@ -424,7 +433,7 @@ def _write_report(out, report, rows):
                          f"frequency) in {_pct(post['fractions']['staircase_at_every_frequency'])}")
         lines.append(f"| {q} | {_fmt(p, u)} | {_fmt(m, u)} | {err} | {b} |" + cell(band))
     sc = report["steps_vs_current"]
-    calibrated = report["preset"] == "zhao2018"
+    calibrated = report["preset"] in PAPER_CALIBRATED
     one_sided = "a one-sided condition of the calibration" if calibrated else "predicted"
     fr_ = post["fractions"] if post else {}
     sm = post["summary"] if post else {}
@@ -537,7 +546,7 @@ def _speed_band(s):
 
 
 def _figures(out, design, traj, currents, steps_i, slope, scan, scan_ideal, scan_rigid, f_max, f_stair, fitres, ident,
-             plotting, bands=None, traj_bands=None):
+             plotting, bands=None, traj_bands=None, scan_eddy=None):
     from .calibrate.report import plot_identifiability
 
     samples = None
@@ -598,8 +607,11 @@ def _figures(out, design, traj, currents, steps_i, slope, scan, scan_ideal, scan
         plotting.bands(a1, bands["frequencies"], bands["frequency_step"], scale=1e-6, color="C0", label=lab)
         plotting.bands(a2, bands["frequencies"], bands["frequency_speed"], scale=1e-3, color="C0", label=lab)
         plotting.bands(a3, bands["frequencies"], bands["frequency_index"], color="C0", label=lab)
-    for sc, name, style in ((scan, "as calibrated", "o-"), (scan_ideal, "ideal current source", "^--"),
-                            (scan_rigid, "rigid bristles", "s:")):
+    ideal_name = "ideal current source" + (", no eddy currents" if design.coil.eddy == "diffusion" else "")
+    curves = [(scan, "as calibrated", "o-"), (scan_ideal, ideal_name, "^--"), (scan_rigid, "rigid bristles", "s:")]
+    if scan_eddy is not None:
+        curves.append((scan_eddy, "no eddy currents", "d-."))
+    for sc, name, style in curves:
         lost = sc["status"] == NO_STICK_SLIP
         line, = a1.semilogx(sc["frequency"], sc["step"] * 1e6, style, ms=3.5, label=name)
         a1.semilogx(sc["frequency"][lost], sc["step"][lost] * 1e6, "x", color=line.get_color(), ms=7)

@@ -58,7 +58,7 @@ def save(fig, name):
 # ## 1. Field, magnetization, strain and force against the coil current
 #
 # The rod field solves H (1 + a) + a M(H) = N I / l_r (a = A_r / (µ_m A_m), the rod's flux
-# returning through an outer path of permeability µ_m). The calibrated return path (µ_m = 32.5,
+# returning through an outer path of permeability µ_m). The calibrated return path (µ_m = 43.9,
 # the pipe) lets the rod approach saturation at 4 A; without it (preset `paper`, µ_m = 1) most
 # of the ampere-turns drop across the air path and the rod barely strains.
 

@@ -1,8 +1,10 @@
 # %% [markdown]
 # # 04 · The paper: the calibrated model against every number Zhao (2018) reports
 #
-# The preset `zhao2018` is the paper's Tables 1–2 with the eight values the paper does not give
-# fitted to its reported results by `msidm calibrate` (docs/calibration.md). This notebook puts it
+# The preset `zhao2018` is the paper's Tables 1–2, with the eddy currents of the rod and of the
+# body's diffusing wall (`coil.eddy = diffusion`, the option set that predicts the held-out
+# observations best), and the eight values the paper does not give fitted to its reported results
+# (docs/calibration.md). This notebook puts it
 # against the paper, with the functions `msidm reproduce` uses (`msidm_jax/reproduce.py`,
 # `msidm_jax/calibrate/`):
 #
@@ -69,7 +71,8 @@ def trajectory(current, frequency):
 #
 # The step over 0.4–4 A comes from the batch sweep engine. The frequency scans (4 A, 10–200 Hz,
 # `calibrate.run.mechanism_summary`) run the design as calibrated, with an ideal current source
-# (no amplifier lag) and with rigid bristles (no presliding dynamics in the friction): the
+# (no amplifier lag; for `zhao2018`'s diffusing wall no eddy currents either), with no eddy currents
+# alone, and with rigid bristles (no presliding dynamics in the friction): the
 # mechanism whose removal keeps stick-slip alive is the one that ends it.
 
 # %%
@@ -86,7 +89,7 @@ mech, scans = mechanism_summary(design, frequencies=freqs, both=False, log=print
 scan, scan_ideal, scan_rigid = (scans[k] for k in ("as calibrated", "ideal current source",
                                                   "rigid bristles (no presliding dynamics)"))
 f_max = max_working_frequency(scan)
-verdict = mechanism_verdict(scan_ideal, scan_rigid)
+verdict = mechanism_verdict(scan_ideal, scan_rigid, eddy=design.coil.eddy == "diffusion")
 print(verdict)
 
 # %% [markdown]
@@ -124,8 +127,9 @@ for k, v in mech.items():
 # ## The paper's Figures 6 and 7: trajectories
 #
 # At 10 Hz every cycle ends at rest (the circles: the rest instants between which the steps are
-# measured). At 120 Hz the slider no longer comes to rest: the trajectory is nearly a straight line,
-# as the paper's Fig. 7b.
+# measured). At 120 Hz the paper saw a straight line (Fig. 7b); the model still makes clear steps
+# there (staircase index about 1, departures of about 8 µm against the sensor's 120 nm): the
+# prediction it misses (docs/calibration.md, "Held-out validation").
 
 # %%
 fig, axes = plotting.figure(2, 2, panel=(5.2, 3.6))
@@ -173,8 +177,10 @@ plotting.savefig(fig, FIG_DIR / "04_step_vs_current.png", close=False)
 
 # %%
 fig, (a1, a2, a3) = plotting.figure(1, 3, panel=(4.4, 3.8))
-for sc, name, style in ((scan, "as calibrated", "o-"), (scan_ideal, "ideal current source", "^--"),
-                        (scan_rigid, "rigid bristles", "s:")):
+curves = [(scan, "as calibrated", "o-"), (scan_ideal, "ideal current source", "^--"), (scan_rigid, "rigid bristles", "s:")]
+if "no eddy currents" in scans:
+    curves.append((scans["no eddy currents"], "no eddy currents", "d-."))
+for sc, name, style in curves:
     lost = sc["status"] == 4
     line, = a1.plot(sc["frequency"], sc["step"] * 1e6, style, ms=3.5, label=name)
     a1.plot(sc["frequency"][lost], sc["step"][lost] * 1e6, "x", color=line.get_color(), ms=7)

@@ -26,8 +26,12 @@ INSULATING = {"material.conductivity": 0.0, "housing.conductivity": 0.0}
 
 
 def test_option_is_validated_and_off_by_default():
+    """Off in a bare design and in zhao2018_lugre; on (the wall's diffusion, with the current amplifier)
+    in the shipped default zhao2018, the option set that predicts the held-out observations best."""
     assert mj.Design().coil.eddy == "none"
-    assert mj.preset("zhao2018").coil.eddy == "none"
+    assert mj.preset("zhao2018_lugre").coil.eddy == "none"
+    shipped = mj.preset("zhao2018")
+    assert (shipped.coil.eddy, shipped.amplifier.mode) == ("diffusion", "current")
     with pytest.raises(mj.ParameterError, match="coil.eddy"):
         with_params(mj.Design(), **{"coil.eddy": "distributed"})
     assert _dynamics.coefficients(mj.Design()).electric.eddy is None
@@ -74,7 +78,7 @@ def test_wall_diffusion_limits():
     low frequency Z(0) + jw G_wall (so the lumped G_wall is the diffusion's first moment, derived here
     independently of its ring construction); at high frequency the surface impedance
     l k / (2 pi r_b mu) of a skin; and a thin wall is the plate, l k coth(k d) / (2 pi r_b mu)."""
-    d = with_params(mj.preset("zhao2018"), **LUMPED)
+    d = with_params(mj.preset("zhao2018_lugre"), **LUMPED)
     h = d.housing
     r_b, mu, sigma, length = 0.5 * float(h.inner_diameter), MU0 * float(h.permeability), float(h.conductivity), float(h.length)
     z0 = mj.wall_eddy_impedance(d, 0.0)
@@ -97,7 +101,7 @@ def test_wall_diffusion_limits():
 def test_wall_share_of_a_sinusoid():
     """wall_share of a sinusoidal flux at w is Im(Z(jw) - Z(0)) / (w G_wall): the diffusing wall's loss over
     the lumped wall's; 1 at low frequency, and for two harmonics the rate-weighted mean of the two."""
-    d = with_params(mj.preset("zhao2018"), **LUMPED)
+    d = with_params(mj.preset("zhao2018_lugre"), **LUMPED)
     g, z0 = float(mj.eddy_conductances(d).wall), mj.wall_eddy_impedance(d, 0.0)
     t = np.arange(4096) / 4096
     for period in (1e3, 0.1, 1e-3):
@@ -144,7 +148,7 @@ def test_wall_shells_against_the_exact_diffusion():
     from msidm_jax._magnetics import wall_ladder, wall_rates
 
     for mu in (100.0, 400.0, 1000.0):
-        d = with_params(mj.preset("zhao2018"), **{"coil.eddy": "diffusion", "housing.permeability": mu})
+        d = with_params(mj.preset("zhao2018_lugre"), **{"coil.eddy": "diffusion", "housing.permeability": mu})
         z0 = mj.wall_eddy_impedance(d, 0.0)
         assert _ladder_impedance(d, 0.0)[0] == pytest.approx(z0, rel=1e-9)
         f = np.array([0.1, 1.0, 10.0, 455.0, 1000.0])
@@ -158,7 +162,7 @@ def test_wall_shells_against_the_exact_diffusion():
         h_wall = float(lad.tube) * phi / float(lad.length)  # the uniform field at DC
         assert abs(float(mmf)) < 1e-9 * float(lad.tube) * phi
         assert np.all(np.abs(np.asarray(dpsi)) < 1e-9 * np.asarray(lad.rate) * h_wall)
-    d = with_params(mj.preset("zhao2018"), **LUMPED)
+    d = with_params(mj.preset("zhao2018_lugre"), **LUMPED)
     w = 2 * math.pi * 455.0
     lumped = 1j * w * float(mj.eddy_conductances(d).wall)
     assert abs(lumped) > 10 * abs(mj.wall_eddy_impedance(d, w) - mj.wall_eddy_impedance(d, 0.0))
@@ -168,12 +172,12 @@ def test_diffusion_option_needs_an_amplifier_and_keeps_the_default():
     with pytest.raises(mj.ParameterError, match="coil.eddy = 'diffusion' with amplifier.mode = 'ideal'"):
         with_params(mj.preset("paper"), **{"coil.eddy": "diffusion"})
     with pytest.raises(mj.ParameterError, match="housing.conductivity = 0 S/m with coil.eddy = 'diffusion'"):
-        with_params(mj.preset("zhao2018"), **{"coil.eddy": "diffusion", "housing.conductivity": 0.0})
-    d = with_params(mj.preset("zhao2018"), **{"coil.eddy": "diffusion"})
+        with_params(mj.preset("zhao2018_lugre"), **{"coil.eddy": "diffusion", "housing.conductivity": 0.0})
+    d = with_params(mj.preset("zhao2018_lugre"), **{"coil.eddy": "diffusion"})
     p = _dynamics.coefficients(d)
     s = _dynamics.rest_state(d, p)
     assert s.wall.shape == (WALL_SHELLS - 1,)
-    plain = _dynamics.rest_state(mj.preset("zhao2018"), _dynamics.coefficients(mj.preset("zhao2018")))
+    plain = _dynamics.rest_state(mj.preset("zhao2018_lugre"), _dynamics.coefficients(mj.preset("zhao2018_lugre")))
     assert type(plain) is _dynamics.State and len(plain) == 7  # the default state keeps its seven fields
     assert _dynamics.unstack_state(_dynamics.stack_state(s)).wall.shape == s.wall.shape
     with pytest.raises(ValueError, match="engine_inputs: coil.eddy = 'diffusion'"):
@@ -216,7 +220,7 @@ def test_zero_conductivity_is_the_default_to_the_bit():
     """With an amplifier (current, voltage) the option's field rate at zero conductivity is today's, bit for
     bit, clipped or not; for the ideal source the capped relaxation adds (N / l_r)(I - i_m) / tau_x, zero
     on the trajectory (the start is the exact field solve)."""
-    base = mj.preset("zhao2018")
+    base = mj.preset("zhao2018_lugre")
     h = jnp.linspace(-4e4, 4e4, 41)
     for mode, tol in (("current", 0.0), ("voltage", 0.0), ("ideal", 1e-9)):
         for vmax in (80.6, 5.0):  # unclipped and clipped
@@ -241,7 +245,7 @@ def test_zero_conductivity_is_the_default_to_the_bit():
 def test_ideal_source_rate_is_capped_and_keeps_the_steady_lag():
     """Saturated rod (tau_e / g' = 10 us, rate 1e5 /s): the field's relaxation rate -d(dH/dt)/dH is
     capped at EDDY_RATE_LIMIT, and under a constant dI/dt the field still lags by the exact tau_e dH/dt."""
-    d = with_params(mj.preset("zhao2018"), **LUMPED, **{"amplifier.mode": "ideal", "housing.conductivity": 0.0})
+    d = with_params(mj.preset("zhao2018_lugre"), **LUMPED, **{"amplifier.mode": "ideal", "housing.conductivity": 0.0})
     p = _dynamics.coefficients(d)
     m, e = p.magnetic, p.electric
     i_cmd, di = 4.0, 40.0
@@ -267,7 +271,7 @@ def test_ideal_source_rate_is_capped_and_keeps_the_steady_lag():
 
 def test_amplifier_sees_a_conductance_across_the_coil():
     """Current mode, unclipped: the coil current i = i_m + q (v - R i) with v = R i + G_a (I - i)."""
-    d = with_params(mj.preset("zhao2018"), **LUMPED)
+    d = with_params(mj.preset("zhao2018_lugre"), **LUMPED)
     e = _dynamics.coefficients(d).electric
     i, v = _electrics.eddy_source(1.0, 1.5, e, "current")
     assert float(v) == pytest.approx(float(e.resistance * i + e.gain * (1.5 - i)), rel=1e-12)
@@ -290,7 +294,7 @@ def test_zhao2018_steps_and_engine_steps_per_cycle():
     rows = {}
     for name, extra in (("none", {}), ("rod", {**LUMPED, "housing.conductivity": 0.0}), ("lumped", LUMPED),
                         ("diffusion", {"coil.eddy": "diffusion"})):
-        ds = [with_params(mj.preset("zhao2018"), **extra, **{"drive.frequency": f, "drive.current_max": i})
+        ds = [with_params(mj.preset("zhao2018_lugre"), **extra, **{"drive.frequency": f, "drive.current_max": i})
               for f, i in CASES]
         r = mj.simulate_batch(stack_designs(ds), n, n_transient=1, lanes=3)
         rows[name] = r
@@ -312,7 +316,7 @@ def test_both_drivers_agree_with_the_option():
     """simulate (diffrax) and simulate_batch (engine) on the option (lumped, and the wall's shells):
     zhao2018 (current mode), 10 Hz 4 A: steady steps within max(1 %, 10 nm). (The ideal source's capped rate lives in the one rhs both
     drivers call; it is checked against its own limits by test_ideal_source_rate_is_capped_and_keeps_the_steady_lag.)"""
-    designs = [with_params(mj.preset("zhao2018"), **eddy, **{"drive.current_max": 4.0})
+    designs = [with_params(mj.preset("zhao2018_lugre"), **eddy, **{"drive.current_max": 4.0})
                for eddy in (LUMPED, {"coil.eddy": "diffusion"})]
     n = 4
     for d in designs:  # the amplifier's mode is static: one batch each
@@ -329,7 +333,7 @@ def test_cli_summary_reports_the_option(capsys):
     from msidm_jax.cli._common import build_design
     from msidm_jax.cli.simulate import coil_and_masses, print_coil_and_masses
 
-    d = build_design("zhao2018", {}, eddy="lumped")
+    d = build_design("zhao2018_lugre", {}, eddy="lumped")
     assert d.coil.eddy == "lumped"
     extra = coil_and_masses(d)
     assert extra["coil"]["eddy"] == "lumped"
@@ -337,8 +341,8 @@ def test_cli_summary_reports_the_option(capsys):
     assert extra["coil"]["eddy_rod_time_constant_s"] == pytest.approx(4.647e-4, rel=1e-3)
     print_coil_and_masses(extra)
     assert "eddy currents     lumped: G rod 5.31e+03 + wall 4.12e+04 S (across the coil 16.6 ohm)" in capsys.readouterr().out
-    assert coil_and_masses(build_design("zhao2018", {}))["coil"]["eddy"] == "none"
-    extra = coil_and_masses(build_design("zhao2018", {}, eddy="diffusion"))
+    assert coil_and_masses(build_design("zhao2018_lugre", {}))["coil"]["eddy"] == "none"
+    extra = coil_and_masses(build_design("zhao2018_lugre", {}, eddy="diffusion"))
     assert extra["coil"]["eddy"] == "diffusion" and extra["coil"]["eddy_wall_shells"] == WALL_SHELLS
     print_coil_and_masses(extra)
     assert "eddy currents     diffusion: G rod 5.31e+03 S (lumped), the wall's flux diffusing through 12 shells" in \

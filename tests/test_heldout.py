@@ -179,3 +179,27 @@ def test_zhao2018_on_eddy_diffusion_fits_zhao2018s_targets_from_the_heldout_fit(
     assert [f["name"] for f in entry["option_sets"]["eddy_diffusion"]["fitted"]] == [q.name for q in p.parameters]
     np.testing.assert_allclose(current_values(p), fitted, rtol=1e-12)  # the start: the held-out fit
     assert "120 Hz index 1.000" in capsys.readouterr().out
+
+
+def test_the_shipped_default_is_the_option_set_that_predicts_best():
+    """Issue 16, point 5: zhao2018 is calibrated on the physics of the option set that predicts the
+    held-out observations best (docs/heldout/heldout.json: eddy_diffusion, 120 Hz index 1.07); the
+    ranking follows the report (a set that misses a 10 Hz step is out however low its index)."""
+    import copy
+    from pathlib import Path
+
+    from msidm_jax.calibrate import run
+
+    report = json.loads((Path(__file__).resolve().parents[1] / "docs/heldout/heldout.json").read_text())
+    best = heldout.best_option_set(report)
+    assert best == "eddy_diffusion"
+    assert heldout.OPTION_SETS[best].items() <= run.static_options(mj.preset("zhao2018")).items()
+    assert run.DEFAULT_PHYSICS.items() <= run.static_options(mj.preset("zhao2018")).items()
+    mutated = copy.deepcopy(report)
+    mutated["option_sets"]["lugre"]["predictions"]["staircase_120Hz"]["index"] = 0.3
+    assert heldout.best_option_set(mutated) == "lugre"
+    assert report["option_sets"]["eddy_lumped"]["predictions"]["staircase_120Hz"]["index"] < 1.0  # misses 10 Hz
+    for v in mutated["option_sets"].values():
+        v["residuals_sigma"] = [2.0, 0.0]
+    with pytest.raises(ValueError, match="meets both 10 Hz steps"):
+        heldout.best_option_set(mutated)

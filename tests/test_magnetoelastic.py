@@ -23,7 +23,7 @@ GOLDEN = {
     "paper": (["-0x1.a36e2eb1c432dp-13", "-0x1.cc3adcbfe2044p+9", "0x1.0624dd2f1a9fcp-11", "0x1.ef5d6254bcf44p+11",
                "-0x1.1ee5d61272214p-12", "0x1.a36e2eb1c432dp-13", "0x1.49a9f4d1bd0d6p+17"],
               ["0x1.6c4de4ed6204bp-19", "0x1.3293104748eb2p+10"]),
-    "zhao2018": (["-0x1.a36e2eb1c432dp-13", "-0x1.cdc77bb87e6bfp+9", "0x1.0624dd2f1a9fcp-11", "0x1.ef65e7eb25c2ep+11",
+    "zhao2018_lugre": (["-0x1.a36e2eb1c432dp-13", "-0x1.cdc77bb87e6bfp+9", "0x1.0624dd2f1a9fcp-11", "0x1.ef65e7eb25c2ep+11",
                   "-0x1.a7a705a69b29dp-13", "0x1.a36e2eb1c432dp-13", "-0x1.85b27b4df8253p+25"],
                  ["0x1.4c2d4701e13bfp-14", "0x1.1dde19e97f9edp+15"]),
 }
@@ -59,7 +59,7 @@ def _stress_free(design):
                                   "material.saturated_modulus": design.material.youngs_modulus})
 
 
-@pytest.mark.parametrize("name", ["paper", "zhao2018"])
+@pytest.mark.parametrize("name", ["paper", "zhao2018_lugre"])
 @pytest.mark.parametrize("arrangement", ["parallel", "series"])
 def test_stress_free_coupling_reduces_to_the_uncoupled_equations(name, arrangement):
     base = with_params(mj.preset(name), **{"mechanics.spring_arrangement": arrangement})
@@ -132,7 +132,7 @@ def _coupled(name, mode=None):
 def test_the_field_rate_differentiates_the_algebraic_relation(mode):
     """Along the vector field, d/dt of g(H, M) = (1 + a) H + a M is (N / l_r) dI/dt (ideal), and of the flux
     linkage N mu0 A_r (H + M) is v - R i (amplifier): the rate includes dM/dsigma dsigma/dt."""
-    design = _coupled("zhao2018", mode)
+    design = _coupled("zhao2018_lugre", mode)
     p = dy.coefficients(design)
     mag, el = p.magnetic, p.electric
 
@@ -158,7 +158,7 @@ def test_the_field_rate_differentiates_the_algebraic_relation(mode):
 
 
 def test_rest_state_is_an_equilibrium_of_the_coupled_field():
-    design = with_params(_coupled("zhao2018"), **{"drive.current_max": 4.0})
+    design = with_params(_coupled("zhao2018_lugre"), **{"drive.current_max": 4.0})
     p = dy.coefficients(design)
     s0 = _rest(design, p)
     i = design.drive.current_max
@@ -173,7 +173,7 @@ def test_rest_state_is_an_equilibrium_of_the_coupled_field():
 
 @pytest.mark.slow
 def test_engine_and_simulate_agree_with_the_coupling():
-    d = with_params(_coupled("zhao2018"), **{"drive.frequency": 120.0, "drive.current_max": 4.0})
+    d = with_params(_coupled("zhao2018_lugre"), **{"drive.frequency": 120.0, "drive.current_max": 4.0})
     b = mj.simulate_batch(mj.stack_designs([d]), 5, n_transient=2)
     s = jitted_simulate(5, 200, n_transient=2)(d)
     assert int(b.status[0]) == 0 and int(s.status) == 0
@@ -197,11 +197,11 @@ def test_cli_coupling_flag_sets_the_option(monkeypatch, capsys):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(msidm_jax._simulate, "simulate", stub)
-    main(["simulate", "--preset", "zhao2018", "--cycles", "2", "--coupling", "magnetoelastic"])
+    main(["simulate", "--preset", "zhao2018_lugre", "--cycles", "2", "--coupling", "magnetoelastic"])
     assert seen == {"coupling": "magnetoelastic"}
     from msidm_jax.cli._common import build_design
 
-    assert build_design("zhao2018", {}).material.coupling == "none"
+    assert build_design("zhao2018_lugre", {}).material.coupling == "none"
 
 
 def test_engine_forward_derivative_of_the_4A_step_matches_central_differences():
@@ -214,7 +214,7 @@ def test_engine_forward_derivative_of_the_4A_step_matches_central_differences():
     derivative, lanes 1-4 the differences (+-0.1 in log: the engine's step-size noise stays below
     0.2 % of them; they agree with a tight-tolerance engine's +-0.01 differences to 0.1 %)."""
     names = ("coil.return_permeability", "mechanics.prestress_stiffness")
-    base = with_params(_coupled("zhao2018"), **{"drive.current_max": 4.0, "drive.frequency": 10.0})
+    base = with_params(_coupled("zhao2018_lugre"), **{"drive.current_max": 4.0, "drive.frequency": 10.0})
     x0 = jnp.log(jnp.asarray([float(mj.get_param(base, n)) for n in names]))
     rel = 0.1
     shifts = jnp.concatenate([jnp.zeros((1, len(names))), rel * jnp.repeat(jnp.eye(len(names)), 2, axis=0)

@@ -136,6 +136,9 @@ def test_mechanism_verdict_follows_the_switched_off_scans(ideal, rigid, opening)
         assert f"{np.sqrt(f[k - 1] * f[k]):.0f} Hz" in text, text
     if not lost or len(lost) == 1:
         assert "200 Hz" in text, text
+    # a coil.eddy = 'diffusion' design's ideal-source scan has no eddy currents either: the text says so
+    eddy = mechanism_verdict(_scan(ideal), _scan(rigid), eddy=True)
+    assert eddy.startswith(opening) and "eddy currents" in eddy and "eddy currents" not in text, eddy
 
 
 def test_band_conditions_scan_20_and_120_Hz_exactly():

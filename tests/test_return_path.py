@@ -74,13 +74,14 @@ def test_ideal_return_path_is_the_limit():
 
 
 def test_effective_is_the_default_and_unchanged():
-    """'effective' is today's a = A_r / (mu_m A_m), bit for bit, and ignores the housing's magnetics."""
+    """'effective' is today's a = A_r / (mu_m A_m), bit for bit, and ignores the housing's magnetics
+    (without eddy currents: zhao2018's diffusing wall has the housing's permeability in its skin)."""
     assert mj.Design().coil.return_path == "effective"
-    for name in ("paper", "printed", "zhao2018"):
+    for name in ("paper", "printed", "zhao2018", "zhao2018_lugre"):
         d = mj.preset(name)
         assert d.coil.return_path == "effective"
         assert float(area_ratio(d)) == float(d.rod.area / (d.coil.return_permeability * d.coil.field_area))
-    d = mj.preset("zhao2018")
+    d = mj.preset("zhao2018_lugre")
     other = with_params(d, **{"housing.permeability": 37.0, "housing.gap": 3e-3})
     assert float(area_ratio(other)) == float(area_ratio(d))
     assert float(mj.equivalent_return_permeability(d)) == float(d.coil.return_permeability)

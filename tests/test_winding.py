@@ -272,7 +272,7 @@ def test_envelope_rejects_the_3018_turn_design_of_issue_9():
 # Steady steps (m) of the shipped presets at 4 A, 10 Hz through ``short_run`` (3 cycles, jitted), computed
 # with the code before the winding model (commit 2745e57): turns given directly must simulate exactly as
 # before, bit for bit (abs=0: pytest.approx's default absolute 1e-12 would hide any change of a 1e-7 step).
-BEFORE = {"paper": 1.134634862288588e-07, "printed": 7.42145581904512e-08, "zhao2018": 1.2700037474795513e-05}  # zhao2018: the calibrated preset file of 2026-12-13
+BEFORE = {"paper": 1.134634862288588e-07, "printed": 7.42145581904512e-08, "zhao2018_lugre": 1.2700037474795513e-05}  # zhao2018_lugre: the calibrated preset file of 2026-12-13 (zhao2018 until 12-23)
 
 
 @pytest.mark.parametrize("name", sorted(BEFORE))

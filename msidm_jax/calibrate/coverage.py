@@ -34,7 +34,8 @@ SYNTHETIC_CONDITIONS = ((0.4, 40.0), (1.6, 40.0), (4.0, 40.0), (4.0, 80.0))
 
 
 def synthetic_problem(sigma: float = 52e-9, steps=None, stick_slip=()) -> Problem:
-    """The synthetic check's problem on preset zhao2018: ``SYNTHETIC_NAMES`` fitted to steps at
+    """The synthetic check's problem on preset zhao2018_lugre (the check's base since it was measured,
+    docs/calibration.md; the default zhao2018's wall states would only make it dearer): ``SYNTHETIC_NAMES`` fitted to steps at
     ``SYNTHETIC_CONDITIONS`` with ``sigma`` each (the paper's 52 nm by default; ``steps`` the
     measured values, 0 where not given), 3 cycles with 1 of start-up."""
     from .._params import preset
@@ -43,7 +44,7 @@ def synthetic_problem(sigma: float = 52e-9, steps=None, stick_slip=()) -> Proble
     steps = (0.0,) * len(SYNTHETIC_CONDITIONS) if steps is None else tuple(steps)
     t = Targets(steps=tuple(StepTarget(c, f, float(s), sigma) for (c, f), s in zip(SYNTHETIC_CONDITIONS, steps)),
                 stick_slip=tuple(stick_slip), name="synthetic")
-    return Problem(base=preset("zhao2018"), parameters=tuple(PARAMETERS[n] for n in SYNTHETIC_NAMES), targets=t,
+    return Problem(base=preset("zhao2018_lugre"), parameters=tuple(PARAMETERS[n] for n in SYNTHETIC_NAMES), targets=t,
                    n_cycles=3, n_transient=1)
 
 

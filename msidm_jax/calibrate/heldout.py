@@ -26,7 +26,7 @@ from .problem import PAPER_TARGETS, PARAMETERS, FitParameter, Problem, Targets, 
 
 __all__ = ["OPTION_SETS", "HOUSING_GAP", "HELDOUT_TARGETS", "Settings", "FULL", "QUICK", "fit_parameters",
            "heldout_problem", "predict", "prediction_rows", "sliding_regime", "regime_of", "sensor_study",
-           "run_heldout"]
+           "run_heldout", "best_option_set"]
 
 # Physics option sets: name -> set_params overrides of the base design (docs/model.md). One line each.
 OPTION_SETS = {
@@ -380,6 +380,19 @@ def plot_sensor(path_traces, path_index, study, traces):
 
 
 # --- the run --------------------------------------------------------------------------------------
+
+def best_option_set(report) -> str:
+    """The option set of a held-out report (``run_heldout``'s, or docs/heldout/heldout.json) that
+    predicts the held-out observations best: among the sets whose fit meets both 10 Hz steps (every
+    residual within 1 sigma), the one nearest the paper's straight line at 120 Hz (the smallest
+    staircase index there), ties broken by the loss of stick-slip nearest the paper's 120 Hz. The
+    shipped zhao2018 is calibrated on its physics (``run.DEFAULT_PHYSICS``, docs/calibration.md)."""
+    fits = {n: v for n, v in report["option_sets"].items() if np.all(np.abs(v["residuals_sigma"]) < 1.0)}
+    if not fits:
+        raise ValueError("no option set of the report meets both 10 Hz steps")
+    return min(fits, key=lambda n: (fits[n]["predictions"]["staircase_120Hz"]["index"],
+                                    abs(fits[n]["predictions"]["max_working_frequency_Hz"] - PAPER_F_MAX)))
+
 
 def run_heldout(out_dir, *, option_sets=None, settings: Settings = FULL, seed: int = 0, log=print) -> dict:
     """Fit each option set to the two 10 Hz steps, predict, and write heldout.md / heldout.json

@@ -480,12 +480,12 @@ def load(path) -> Posterior:
 
 
 def paper_preset_problem(name: str = "zhao2018"):
-    """The paper calibration's problem on preset paper with ``name``'s amplifier mode (the one
-    ``msidm calibrate`` fitted ``name`` with)."""
+    """The paper calibration's problem on preset paper with ``name``'s static options (its amplifier
+    mode and physics options: those ``msidm calibrate`` fitted ``name`` with)."""
     from .._params import preset, set_params
-    from .run import paper_problem
+    from .run import paper_problem, static_options
 
-    return paper_problem(set_params(preset("paper"), **{"amplifier.mode": preset(name).amplifier.mode}))
+    return paper_problem(set_params(preset("paper"), **static_options(preset(name))))
 
 
 def paper_preset_laplace(name: str = "zhao2018", n_draws: int = 1000, seed: int = 0, draw_check: str = "weights",
@@ -537,13 +537,14 @@ def posterior_designs(design, post: Posterior, n: int | None = None, seed: int =
     return with_fitted(d, post.names, [jnp.asarray(post.draws[:, j]) for j in range(len(post.names))])
 
 
-if __name__ == "__main__":  # regenerate the shipped posterior of zhao2018
+if __name__ == "__main__":  # regenerate the shipped posterior of a calibrated preset (default zhao2018)
     from .._validation import enable_x64
 
     enable_x64()
-    out = Path(__file__).resolve().parent.parent / "presets" / "zhao2018.posterior.json"
     import sys
 
     rounds = int(sys.argv[1]) if len(sys.argv) > 1 else SHIPPED_ADAPT_ROUNDS  # adaptive importance sampling
-    save(out, paper_preset_laplace("zhao2018", adapt_rounds=rounds, log=print).pruned())
+    name = sys.argv[2] if len(sys.argv) > 2 else "zhao2018"
+    out = Path(__file__).resolve().parent.parent / "presets" / f"{name}.posterior.json"
+    save(out, paper_preset_laplace(name, adapt_rounds=rounds, log=print).pruned())
     print(f"wrote {out}")

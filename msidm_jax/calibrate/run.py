@@ -19,12 +19,18 @@ __all__ = ["paper_problem", "data_problem", "run_calibration", "DEFAULT_DATA_FIT
 DEFAULT_DATA_FIT = ("coil.return_permeability", "mechanics.prestress_stiffness", "mechanics.rod_damping")
 
 
+# The physics of the shipped zhao2018 preset: the paper's current-controlled amplifier (section 4) and
+# the option set that predicts the held-out observations best (docs/heldout/heldout.md: eddy_diffusion,
+# the rod's eddy currents lumped and the tube wall's flux diffusing through its shells).
+DEFAULT_PHYSICS = {"amplifier.mode": "current", "coil.eddy": "diffusion"}
+
+
 def paper_problem(base=None, n_cycles: int = 8) -> Problem:
-    """Every value the paper does not give, fitted to its reported results, with the paper's
-    current-controlled amplifier (section 4) in the model."""
+    """Every value the paper does not give, fitted to its reported results, on ``base`` (default:
+    the paper preset with ``DEFAULT_PHYSICS``)."""
     from .._params import preset, set_params
 
-    base = set_params(preset("paper"), **{"amplifier.mode": "current"}) if base is None else base
+    base = set_params(preset("paper"), **DEFAULT_PHYSICS) if base is None else base
     return Problem(base=base, parameters=tuple(PARAMETERS.values()), targets=PAPER_TARGETS,
                    n_cycles=n_cycles, n_transient=_transient(n_cycles))
 
@@ -88,7 +94,7 @@ def run_calibration(problem: Problem, out_dir, *, starts: int = 4, seed: int = 0
         atomic_write(out / "starts.json", lambda tmp: tmp.write_text(json.dumps(rows, indent=2)))
 
     result = fit(problem, starts=starts, seed=seed, log=log, on_start=save_start)
-    static = {"amplifier.mode": problem.base.amplifier.mode}
+    static = static_options(problem.base)
     write_preset(out / "preset.toml", result, name=preset_name, description=description,
                  source=f"msidm calibrate to {problem.targets.name or 'data'}", static=static)
     log(f"msidm calibrate: wrote {out / 'preset.toml'}; identifiability (Jacobian and profiles at the optimum)")
@@ -131,24 +137,39 @@ def run_calibration(problem: Problem, out_dir, *, starts: int = 4, seed: int = 0
     return result, ident, extra, post
 
 
+def static_options(design) -> dict:
+    """The design's static (non-numeric) options that differ from the paper preset's: what a written
+    preset must carry besides its fitted values."""
+    from .._params import STATIC_OPTIONS, get_param, preset
+
+    paper = preset("paper")
+    return {k: get_param(design, k) for k in STATIC_OPTIONS if get_param(design, k) != get_param(paper, k)}
+
+
 SCAN_FREQUENCIES = tuple(float(f) for f in np.round(np.geomspace(10.0, 200.0, 28), 2))
 
 
 def mechanism_variants(design, *, both: bool = True) -> dict:
     """The design with each candidate mechanism of stick-slip's loss switched off: the amplifier
     (an ideal current source), the bristle (presliding) dynamics (rigid bristles, critically
-    damped), and both."""
+    damped), and both; for a design with eddy currents also the eddy currents alone (``coil.eddy =
+    'none'``, the amplifier as calibrated). The ideal source of a ``coil.eddy = 'diffusion'`` design
+    has no eddy currents either: it carries no wall states (``_params``: that pair is refused), so there
+    it switches off the whole electrical lag, the amplifier's and the eddy currents'."""
     from .._params import set_params
 
     stiff = {"friction.bristle_stiffness": 1e10,
              "friction.bristle_damping": 2 * math.sqrt(1e10 * float(design.mechanics.slider_mass))}
+    ideal = {"amplifier.mode": "ideal"} | ({"coil.eddy": "none"} if design.coil.eddy == "diffusion" else {})
     out = {
         "as calibrated": design,
-        "ideal current source": set_params(design, **{"amplifier.mode": "ideal"}),
+        "ideal current source": set_params(design, **ideal),
         "rigid bristles (no presliding dynamics)": set_params(design, **stiff),
     }
     if both:
-        out["ideal source and rigid bristles"] = set_params(design, **{"amplifier.mode": "ideal"}, **stiff)
+        out["ideal source and rigid bristles"] = set_params(design, **ideal, **stiff)
+    if design.coil.eddy != "none":
+        out["no eddy currents"] = set_params(design, **{"coil.eddy": "none"})
     return out
 
 
