@@ -55,8 +55,8 @@ Closed forms and constitutive laws
     ``relative_permeability``, ``free_strain``, ``blocked_force``; ``return_reluctances``,
     ``return_reluctance``, ``equivalent_return_permeability``, ``low_field_inductance`` (the
     coil's magnetic circuit); ``eddy_conductances``, ``eddy_time_constant`` (its eddy currents,
-    coil.eddy), ``wall_eddy_impedance``, ``wall_share`` (the tube wall's exact diffusion, numpy,
-    and the lumped wall's equivalent share); ``friction_force``,
+    coil.eddy), ``wall_eddy_impedance``, ``wall_eddy_spectrum``, ``wall_share`` (the tube wall's
+    exact diffusion, numpy, and the lumped wall's equivalent share); ``friction_force``,
     ``normal_force``, ``steady_friction``, ``stribeck_force``; ``vector_field``.
 Uncertainty (loaded on first use)
     ``predict(design, posterior, conditions=...)`` -> ``Prediction``: a design under every draw of a
@@ -108,6 +108,7 @@ from ._magnetics import relative_permeability as relative_permeability
 from ._magnetics import eddy_conductances as eddy_conductances
 from ._magnetics import eddy_time_constant as eddy_time_constant
 from ._magnetics import wall_eddy_impedance as wall_eddy_impedance
+from ._magnetics import wall_eddy_spectrum as wall_eddy_spectrum
 from ._magnetics import wall_share as wall_share
 from ._magnetics import equivalent_return_permeability as equivalent_return_permeability
 from ._magnetics import low_field_inductance as low_field_inductance

@@ -116,13 +116,10 @@ def _atol(settings: EngineSettings, n_rows: int = N_ROWS):
     return jnp.asarray(list(per)[:N_ROWS] + [settings.atol_flux] * (n_rows - N_ROWS))[:, None]
 
 
-_stack, _unstack = stack_state, unstack_state
-
-
 def _tension(y, k, p):
     """The rod's tension demand from a (rows, B) state and its derivative: F_int is read off the
     counter mass's acceleration, F_int = m (dW/dt + g sin theta) (no Langevin evaluation)."""
-    return rod_tension_demand(_unstack(y), p, f_int=(k[_ROW.w] - p.accel_counter) / p.inv_m_counter)
+    return rod_tension_demand(unstack_state(y), p, f_int=(k[_ROW.w] - p.accel_counter) / p.inv_m_counter)
 
 
 def _lanes_view(tree, idx):
@@ -225,10 +222,10 @@ def _variants(design, lane_cycles, settings, with_friction, smooth) -> Variant:
     p = coefficients(design, with_friction=with_friction, smooth=smooth)
     period = 1.0 / drive.frequency
     t0 = rest_phase(drive) * period
-    y0 = _stack(rest_state(design, p, t0))            # (7, N)
+    y0 = stack_state(rest_state(design, p, t0))        # (7, N)
     psi = stop_phases(drive)
     return Variant(p=p, psi=psi, period=period, t0=t0, y0=y0.T,
-                   k0=_stack(rhs(_unstack(y0), command(t0, drive), p)).T,
+                   k0=stack_state(rhs(unstack_state(y0), command(t0, drive), p)).T,
                    total=lane_cycles * psi.shape[-1], max_steps=lane_cycles * settings.max_steps_per_cycle)
 
 
@@ -307,7 +304,7 @@ def _step(lane: Lane, v: Variant, idx, n_var, atol, settings: EngineSettings) ->
     land = 1.01 * h_prop >= left  # stretch a step by up to 1 % rather than leave a sliver before a stop
     h = jnp.where(act, jnp.where(land, left, h_prop), 0.0)
     t_mid = t + 0.5 * h  # a step lies within one piece of the wave: its stages see that piece
-    y5, ks, err = _dopri(y, k1, h, t, lambda yy, tt: _stack(rhs(_unstack(yy), command(tt, drive, t_mid), p)))
+    y5, ks, err = _dopri(y, k1, h, t, lambda yy, tt: stack_state(rhs(unstack_state(yy), command(tt, drive, t_mid), p)))
     scale = atol + settings.rtol * jnp.maximum(jnp.abs(y), jnp.abs(y5))
     en = jnp.sqrt(jnp.mean((err / scale) ** 2, axis=0))
     en = jnp.where(jnp.isfinite(en), en, jnp.inf)
@@ -316,9 +313,9 @@ def _step(lane: Lane, v: Variant, idx, n_var, atol, settings: EngineSettings) ->
     # the rate of the current jumps; only dH/dt = (N / l_r) dI/dt / g'(H) depends on it.
     after = command(t + h, drive, t + h + 1e-9 * period)
     if p.coupling is None:
-        dfield_after, h_limit = field_rate_at(_unstack(y5), after, p), None
+        dfield_after, h_limit = field_rate_at(unstack_state(y5), after, p), None
     else:  # the coupled field mode's stability limit for the next step (FIELD_STABILITY)
-        dfield_after, h_limit = _field_rate_and_step_limit(_unstack(y5), after, p)
+        dfield_after, h_limit = _field_rate_and_step_limit(unstack_state(y5), after, p)
     k7 = ks[6].at[_ROW.field].set(jnp.where(land, dfield_after, ks[6][_ROW.field]))
     # PI control: h *= safety err^-alpha err_prev^beta after an accepted step, safety err^-1/5
     # after a rejected one (one log and one exp per step; log(err_prev) is carried)

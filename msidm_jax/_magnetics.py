@@ -251,30 +251,36 @@ def wall_eddy_impedance(design, omega):
     return z if np.ndim(omega) else z[0]
 
 
-def wall_share(design, flux, period):
-    """The lumped wall's equivalent share s (1) for a periodic rod flux: the eddy energy the
-    diffusing wall dissipates per period over the lumped wall's, <MMF_e dPhi/dt> / (G_wall
-    <(dPhi/dt)^2>), MMF_e = (Z(jw) - Z(0)) Phi by FFT. ``flux``: one period of Phi (Wb), uniform
-    samples without the closing point. With housing.conductivity scaled by s, the lumped model's
-    wall dissipates as much per period as the diffusing wall (docs/model.md)."""
+def wall_eddy_spectrum(design, flux, period):
+    """(omega in rad/s, the rod flux's one-sided spectrum Phi(jw), the wall's excess impedance
+    Z(jw) - Z(0) in A/Wb) of one period of a periodic rod flux (``flux``: uniform samples without
+    the closing point, Wb): MMF_e = (Z(jw) - Z(0)) Phi is the diffusing wall's eddy MMF."""
     flux = np.asarray(flux, dtype=float)
-    g = float(eddy_conductances(design).wall)
-    if not g > 0.0:
-        raise ValueError(f"housing.conductivity = {float(design.housing.conductivity)!r}: the wall's share needs "
-                         "a conducting wall (> 0 S/m)")
     if flux.ndim != 1 or flux.size < 4 or not np.all(np.isfinite(flux)):
         raise ValueError(f"flux: one period of finite samples (at least 4) expected, got shape {flux.shape}")
     if not period > 0.0:
         raise ValueError(f"period = {period!r} s must be > 0")
     phi = np.fft.rfft(flux)
-    n = flux.size
     w = 2.0 * math.pi * np.arange(len(phi)) / period
     z = wall_eddy_impedance(design, w)
-    z = z - z[0]
+    return w, phi, z - z[0]
+
+
+def wall_share(design, flux, period):
+    """The lumped wall's equivalent share s (1) for a periodic rod flux: the eddy energy the
+    diffusing wall dissipates per period over the lumped wall's, <MMF_e dPhi/dt> / (G_wall
+    <(dPhi/dt)^2>), MMF_e = (Z(jw) - Z(0)) Phi by FFT (``wall_eddy_spectrum``). ``flux``: one period
+    of Phi (Wb), uniform samples without the closing point. With housing.conductivity scaled by s,
+    the lumped model's wall dissipates as much per period as the diffusing wall (docs/model.md)."""
+    g = float(eddy_conductances(design).wall)
+    if not g > 0.0:
+        raise ValueError(f"housing.conductivity = {float(design.housing.conductivity)!r}: the wall's share needs "
+                         "a conducting wall (> 0 S/m)")
+    w, phi, z = wall_eddy_spectrum(design, flux, period)
     # Parseval over the one-sided spectrum: <a b> ~ sum of weight Re(A conj B), every term twice but the
     # Nyquist one (the DC term carries no rate)
     weight = np.full(len(phi), 2.0)
-    if n % 2 == 0:
+    if np.size(flux) % 2 == 0:
         weight[-1] = 1.0
     rate = 1j * w * phi
     loss = np.sum(weight * np.real(z * phi * np.conj(rate)))

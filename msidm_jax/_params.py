@@ -745,8 +745,9 @@ def preset(name: str = "paper") -> Design:
     """A named design, or a preset file (``*.toml``, as written by ``msidm calibrate``).
 
     ``paper``: the paper's Tables 1-2 plus the documented assumptions; ``printed``: Table 2's
-    friction as printed; ``zhao2018``: ``paper`` calibrated to the paper's reported results
-    (docs/calibration.md).
+    friction as printed; ``zhao2018``: ``paper`` with the current amplifier and the wall's eddy
+    currents (``coil.eddy = 'diffusion'``) calibrated to the paper's reported results
+    (docs/calibration.md); ``zhao2018_lugre``: the zhao2018 of 2026-12-13 to 12-23, no eddy currents.
     """
     if name in PRESETS:
         return PRESETS[name]()

@@ -28,7 +28,6 @@ import numpy as np  # noqa: E402
 
 import msidm_jax as mj  # noqa: E402
 from msidm_jax.calibrate import heldout  # noqa: E402
-from msidm_jax.calibrate.problem import design_of  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 POINTS = ((0.4, 10.0), (4.0, 10.0), (4.0, 120.0))  # (A, Hz): the paper's two steps and its 120 Hz line
@@ -40,8 +39,7 @@ MU0 = 4e-7 * math.pi  # H/m
 def eddy_rod_design():
     """The held-out fit of option set eddy_rod (rod eddy currents, wall insulating), from docs/heldout."""
     entry = json.loads((REPO / "docs/heldout/heldout.json").read_text())["option_sets"]["eddy_rod"]
-    problem = heldout.heldout_problem(entry["overrides"])
-    return design_of(problem, np.array([f["value"] for f in entry["fitted"]]))
+    return heldout.fitted_design(entry)
 
 
 def last_period_flux(design):
@@ -54,9 +52,7 @@ def last_period_flux(design):
 def rms_share(wall, flux, period):
     """The share that matches the wall's eddy MMF in rms instead of in loss: ||MMF_e|| / (G_wall ||dPhi/dt||),
     which counts the skin's reactive part too (an upper reading; the lumped mode cannot match its shape)."""
-    spec = np.fft.rfft(flux)
-    w = 2.0 * math.pi * np.arange(len(spec)) / period
-    z = mj.wall_eddy_impedance(wall, w) - mj.wall_eddy_impedance(wall, 0.0)
+    w, spec, z = mj.wall_eddy_spectrum(wall, flux, period)
     g = float(mj.eddy_conductances(wall).wall)
     return float(np.sqrt(np.sum(np.abs(z * spec) ** 2) / np.sum(np.abs(1j * w * g * spec) ** 2)))
 
@@ -102,10 +98,8 @@ def plot(path, design, sigma, mu_s, share):
     flux, _ = last_period_flux(d4)
     period = 0.1
     t = np.arange(SAMPLES) * period / SAMPLES
-    spec = np.fft.rfft(flux)
-    wn = 2 * math.pi * np.arange(len(spec)) / period
-    zn = mj.wall_eddy_impedance(wall, wn)
-    mmf = np.fft.irfft((zn - zn[0]) * spec, n=SAMPLES)
+    wn, spec, zn = mj.wall_eddy_spectrum(wall, flux, period)
+    mmf = np.fft.irfft(zn * spec, n=SAMPLES)
     rate = np.fft.irfft(1j * wn * spec, n=SAMPLES)
     k = int(np.argmin(rate))
     sl = slice(max(k - 150, 0), min(k + 400, SAMPLES))

@@ -37,10 +37,7 @@ def main(argv=None):
         ap.error(f"--max-steps {args.max_steps}: must be >= 1")
     t0 = time.perf_counter()
     entry = json.loads((REPO / "docs/heldout/heldout.json").read_text())["option_sets"]["eddy_diffusion"]
-    held = heldout.heldout_problem(entry["overrides"])
-    base = design_of(held, np.array([f["value"] for f in entry["fitted"]]))
-    # a Problem's base is static (hashed): plain floats, not JAX scalars
-    base = jax.tree.map(lambda a: np.float64(a) if isinstance(a, jax.Array) and a.ndim == 0 else a, base)
+    base = heldout.fitted_design(entry)  # a Problem's base is static (hashed): plain floats
     problem = dataclasses.replace(run.paper_problem(base), start_from_base=True)
     res = fit(problem, starts=1, max_steps=args.max_steps, log=lambda *a: print(*a, flush=True))
     for p, v in zip(problem.parameters, res.values):

@@ -122,6 +122,21 @@ def test_wall_share_of_a_sinusoid():
         mj.wall_share(d, flux, -0.1)
 
 
+def test_wall_eddy_spectrum_gives_the_eddy_mmf_of_a_sinusoid():
+    """MMF_e(t) from wall_eddy_spectrum (inverse FFT of (Z(jw) - Z(0)) Phi) for Phi = a sin(w t) + c is
+    a |dZ| sin(w t + arg dZ), dZ = Z(jw) - Z(0): no MMF from the constant flux."""
+    d = with_params(mj.preset("zhao2018_lugre"), **LUMPED)
+    n, period, a = 1024, 0.01, 1e-4
+    t = np.arange(n) * period / n
+    w, spec, z = mj.wall_eddy_spectrum(d, a * np.sin(2 * math.pi * t / period) + 3e-5, period)
+    assert w[1] == pytest.approx(2 * math.pi / period) and z[0] == 0.0 and len(w) == n // 2 + 1
+    dz = mj.wall_eddy_impedance(d, w[1]) - mj.wall_eddy_impedance(d, 0.0)
+    mmf = np.fft.irfft(z * spec, n=n)
+    np.testing.assert_allclose(mmf, a * abs(dz) * np.sin(w[1] * t + np.angle(dz)), rtol=0, atol=1e-9 * a * abs(dz))
+    with pytest.raises(ValueError, match="at least 4"):
+        mj.wall_eddy_spectrum(d, [1.0, 2.0], period)
+
+
 def _ladder_impedance(design, w):
     """Z(jw) of the wall's shells (coil.eddy = 'diffusion') as the model integrates them: _magnetics.wall_rates
     linearised (it is linear in the rod flux and the shells' fluxes), plus the static tube reluctance it is

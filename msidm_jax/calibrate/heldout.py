@@ -19,6 +19,7 @@ import math
 import time
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -26,7 +27,7 @@ from .problem import PAPER_TARGETS, PARAMETERS, FitParameter, Problem, Targets, 
 
 __all__ = ["OPTION_SETS", "HOUSING_GAP", "HELDOUT_TARGETS", "Settings", "FULL", "QUICK", "fit_parameters",
            "heldout_problem", "predict", "prediction_rows", "sliding_regime", "regime_of", "sensor_study",
-           "run_heldout", "best_option_set"]
+           "run_heldout", "best_option_set", "fitted_design"]
 
 # Physics option sets: name -> set_params overrides of the base design (docs/model.md). One line each.
 OPTION_SETS = {
@@ -235,8 +236,6 @@ def regime_of(sim, design, samples_per_cycle: int, n_transient: int = 1) -> dict
 
 def regime_table(design, settings: Settings = FULL, *, current=0.4, frequency=10.0, log=print) -> dict:
     """``regime_of`` for each friction model (``settings.regime_models``) on ``design`` at one drive."""
-    import jax
-
     from .._params import set_params
     from .._simulate import simulate
 
@@ -276,8 +275,6 @@ def sensor_study(design, *, current=4.0, log=print) -> dict:
     the staircase index (``_metrics.trace_staircase``) of each trace through a first- and a
     second-order low-pass over ``SENSOR_BANDWIDTHS`` and a moving average over ``SENSOR_AVERAGES``.
     Returns the indices, the windows where the sensor explains the paper, and the traces."""
-    import jax
-
     from .._metrics import STAIRCASE_CLEAR, sensor_trace, trace_staircase
     from .._params import set_params
     from .._simulate import simulate
@@ -381,6 +378,15 @@ def plot_sensor(path_traces, path_index, study, traces):
 
 # --- the run --------------------------------------------------------------------------------------
 
+def fitted_design(entry):
+    """The design of one option set's entry of a held-out report (``report["option_sets"][name]``,
+    e.g. from docs/heldout/heldout.json): the base with its overrides and its fitted values, every
+    scalar a plain float (a design usable as a ``Problem``'s static, hashed base)."""
+    problem = heldout_problem(entry["overrides"])
+    design = design_of(problem, np.array([f["value"] for f in entry["fitted"]]))
+    return jax.tree.map(lambda a: np.float64(a) if isinstance(a, jax.Array) and a.ndim == 0 else a, design)
+
+
 def best_option_set(report) -> str:
     """The option set of a held-out report (``run_heldout``'s, or docs/heldout/heldout.json) that
     predicts the held-out observations best: among the sets whose fit meets both 10 Hz steps (every
@@ -399,8 +405,6 @@ def run_heldout(out_dir, *, option_sets=None, settings: Settings = FULL, seed: i
     (with the sensor study's figures and the smallest step's regime where ``settings`` asks).
     ``option_sets``: names of ``OPTION_SETS`` (default all), or a {name: overrides} mapping of
     option sets of one's own."""
-    import jax
-
     from .._params import preset
     from .._validation import atomic_write, check_writable
     from .fit import fit
