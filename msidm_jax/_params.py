@@ -92,7 +92,7 @@ class Material(_Group):
     conductivity: Any = param(
         1.0 / 6.0e-7, "S/m", 0.0, 1e9,
         "ETREMA Terfenol-D data sheet: resistivity 58-63e-8 ohm*m, 6.0e-7 taken (docs/sources.md section 1); "
-        "used by coil.eddy = 'lumped' only (0: an insulating, e.g. polymer-bonded, rod)",
+        "used by coil.eddy = 'lumped' and 'diffusion' only (0: an insulating, e.g. polymer-bonded, rod)",
         "electrical conductivity sigma_r of the rod (its eddy currents)")
     compressive_strength: Any = param(
         300e6, "Pa", 0.0, 1e11,
@@ -456,7 +456,8 @@ class Housing(_Group):
     permeability: Any = param(
         400.0, "1", 1.0, 1e7,
         "assumed: low-carbon steel at low flux density (the wall carries < 0.1 T at 4 A): initial mu_r ~100-500, "
-        "maximum ~1000-3000 near 1 T (docs/sources.md section 9); used by coil.return_path = 'geometry' only",
+        "maximum ~1000-3000 near 1 T (docs/sources.md section 9); used by coil.return_path = 'geometry' and by the "
+        "wall's diffusion, coil.eddy = 'diffusion' (zhao2018)",
         "relative permeability mu_s of the body's steel (tube and end caps; saturation ignored)")
     gap: Any = param(
         0.1e-3, "m", 0.0, 0.01,
@@ -466,7 +467,7 @@ class Housing(_Group):
     conductivity: Any = param(
         1.0 / 1.6e-7, "S/m", 0.0, 1e9,
         "low-carbon steel: resistivity 1.43e-7 ohm*m (AISI 1010) to 1.59e-7 ohm*m (AISI 1018), carbon steels "
-        "1.4-2e-7 (docs/sources.md section 9); 1.6e-7 taken; used by coil.eddy = 'lumped' only",
+        "1.4-2e-7 (docs/sources.md section 9); 1.6e-7 taken; used by coil.eddy = 'lumped' and 'diffusion' only",
         "electrical conductivity sigma_s of the body's steel (the tube wall's eddy currents)")
 
 
