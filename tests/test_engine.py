@@ -146,6 +146,29 @@ def test_staircase_index_agrees_with_the_adaptive_solver(results):
     print(f"staircase departure: worst {worst:.3g} of the bar over {compared} lanes")
 
 
+@pytest.mark.slow  # ~1 min: 24 designs through both drivers with the wall's 11 flux states
+def test_the_default_physics_across_the_design_space():
+    """The shipped default (zhao2018: current amplifier, the rod's eddy currents and the wall's 12
+    diffusion shells) over the designer's ranges, the steel's permeability 100-1000 as well: no
+    engine lane fails where the adaptive solver succeeds, every steady step within max(1 %, 10 nm)
+    of an rtol 1e-10 solve of the same equations, and the result codes agree."""
+    values = sample(24, seed=99)
+    values["housing.permeability"] = np.exp(np.random.default_rng(7).uniform(np.log(100.0), np.log(1000.0), 24))
+    base = mj.preset("zhao2018")
+    assert base.coil.eddy == "diffusion" and base.amplifier.mode == "current"
+    d = mj.set_params(mj.broadcast_design(base, 24), **{k: jnp.asarray(v) for k, v in values.items()})
+    ref = jax.jit(lambda ds: jax.lax.map(lambda x: mj.simulate(x, N_CYCLES, samples_per_cycle=1, n_transient=N_TRANSIENT,
+                                                               rtol=1e-10, atol=1e-14, atol_velocity=1e-10), ds))(d)
+    got = jax.jit(lambda x: en.simulate_batch(x, N_CYCLES, n_transient=N_TRANSIENT, smooth=False))(d)
+    st_ref, st = np.asarray(ref.status), np.asarray(got.status)
+    assert np.sum(st_ref == 0) >= 6 and not np.any(~np.isin(st_ref, FAILED) & np.isin(st, FAILED)), (st_ref, st)
+    s_ref, s = np.asarray(ref.steady_step), np.asarray(got.steady_step)
+    ratio = np.abs(s - s_ref) / np.maximum(0.01 * np.abs(s_ref), 10e-9)
+    print(f"default physics: worst error {ratio.max():.3g} of the bar; statuses {np.unique(st_ref, return_counts=True)}")
+    assert np.all(ratio <= 1.0), (ratio.max(), s_ref[np.argmax(ratio)])
+    assert np.sum(st_ref == st) >= 0.9 * st.size, (st_ref, st)
+
+
 def test_engine_inputs_are_the_engines_per_variant_values():
     """``engine_inputs`` (what benchmarks/peer_numba.py integrates from): the coefficients by
     dotted name, the start state, the stops and the split atol of the settings."""
