@@ -379,3 +379,27 @@ def test_cli_simulate_flag(monkeypatch):
     monkeypatch.setattr(msidm_jax._simulate, "simulate", stub)
     assert main(["simulate", "--cycles", "2", "--samples-per-cycle", "20", "--eddy", "lumped"]) == 130
     assert seen == {"eddy": "lumped"}
+
+
+@pytest.mark.slow  # ~30 s: two tight engine compiles with the wall's states
+def test_gradient_through_the_wall_states_matches_central_differences():
+    """Forward mode through the engine on the shipped default (zhao2018, the wall's diffusion shells):
+    d step / d log of the steel's permeability and conductivity, the wall's own parameters, against
+    central differences of the same engine (tight tolerances, so the differences are clean)."""
+    d = mj.preset("zhao2018")
+    tight = mj.EngineSettings(rtol=1e-9, atol_position=1e-14, atol_velocity=1e-10, atol_flux=1e-16)
+    names = ("housing.permeability", "housing.conductivity")
+    x0 = np.log([float(d.housing.permeability), float(d.housing.conductivity)])
+
+    @jax.jit
+    def step(x):
+        design = mj.broadcast_design(mj.set_params(d, **dict(zip(names, jnp.exp(x)))), 1)
+        return mj.simulate_batch(design, 3, n_transient=1, smooth=False, settings=tight).steady_step[0]
+
+    g = np.asarray(jax.jit(jax.jacfwd(step))(jnp.asarray(x0)))
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = 1e-3
+        fd = (float(step(jnp.asarray(x0 + e))) - float(step(jnp.asarray(x0 - e)))) / 2e-3
+        print(names[j], g[j], fd)
+        assert abs(fd) > 1e-10 and g[j] == pytest.approx(fd, rel=1e-2), (names[j], g[j], fd)
