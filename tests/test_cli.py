@@ -457,3 +457,29 @@ def test_reproduce_marks_each_number_fitted_or_predicted():
 
     assert basis("zhao2018", True).startswith("fitted") and basis("zhao2018", False) == "predicted"
     assert basis("paper", True) == "predicted"   # the paper preset was fitted to nothing
+
+
+def test_paper_calibration_starts_from_the_preset_it_is_given(monkeypatch, tmp_path):
+    """msidm calibrate (the paper fit): by default the paper preset with the default physics, started from
+    the middle of every range; with --preset, that preset's physics and its own values as the first start
+    (so --preset zhao2018 re-fits the shipped preset from where it is). The fit itself is stubbed."""
+    from types import SimpleNamespace
+
+    from msidm_jax.calibrate import run
+
+    seen = []
+
+    def fake(problem, out_dir, **kw):
+        seen.append(problem)
+        return SimpleNamespace(starts=[dict(cost=0.1, converged=True, steps=3)]), None, None, None
+
+    monkeypatch.setattr(run, "run_calibration", fake)
+    assert main(["calibrate", "--out", str(tmp_path / "a"), "--quiet"]) == 0
+    assert main(["calibrate", "--preset", "zhao2018", "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    default, given = seen
+    assert not default.start_from_base and run.static_options(default.base) == run.DEFAULT_PHYSICS
+    assert given.start_from_base and given.base.coil.eddy == "diffusion"
+    from msidm_jax.calibrate.problem import current_values
+
+    np.testing.assert_allclose(current_values(given), current_values(given, mj.preset("zhao2018")), rtol=1e-12)
+    assert float(given.base.coil.return_permeability) == float(mj.preset("zhao2018").coil.return_permeability)

@@ -10,6 +10,7 @@ DIR/posterior.json (draws of the fitted values, ``calibrate.posterior``), calibr
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from ._common import EXIT_CARE, EXIT_OK, UserError, finish, int_at_least, non_negative_int, positive_int
@@ -22,7 +23,10 @@ def add_parser(sub):
     c.add_argument("--data", metavar="FILE.csv", help="measured step table or displacement trajectory "
                                                        "(docs/calibration.md); default: the paper's reported results")
     c.add_argument("--preset", default=None, metavar="NAME|FILE.toml",
-                   help="base design for --data (default zhao2018); the paper fit starts from paper")
+                   help="base design: for --data (default zhao2018); for the paper fit its physics and the first "
+                        "start at its values (default: paper with the default physics, current amplifier and "
+                        "coil.eddy = diffusion, started from the middle of every range; --preset zhao2018 "
+                        "re-fits the shipped preset from its own values)")
     c.add_argument("--fit", nargs="+", metavar="NAME", choices=sorted(PARAMETERS),
                    help="parameters to fit to --data (default: coil.return_permeability "
                         "mechanics.prestress_stiffness mechanics.rod_damping)")
@@ -82,6 +86,8 @@ def cmd_calibrate(args):
     if args.data is None:
         base = None if args.preset is None else preset(args.preset)
         problem = run.paper_problem(base, n_cycles=args.cycles)
+        if base is not None:  # the first start at the preset's own values (the others random, seeded)
+            problem = dataclasses.replace(problem, start_from_base=True)
         name, description = "zhao2018", "paper preset calibrated to Zhao (2018)'s reported results"
     else:
         data = load_data(args.data)  # validated: errors name the row and column
