@@ -222,7 +222,7 @@ def _variants(design, lane_cycles, settings, with_friction, smooth) -> Variant:
     p = coefficients(design, with_friction=with_friction, smooth=smooth)
     period = 1.0 / drive.frequency
     t0 = rest_phase(drive) * period
-    y0 = stack_state(rest_state(design, p, t0))        # (7, N)
+    y0 = stack_state(rest_state(design, p, t0))        # (rows, N): 7, plus the wall's
     psi = stop_phases(drive)
     return Variant(p=p, psi=psi, period=period, t0=t0, y0=y0.T,
                    k0=stack_state(rhs(unstack_state(y0), command(t0, drive), p)).T,

@@ -177,7 +177,8 @@ plotting.savefig(fig, FIG_DIR / "04_step_vs_current.png", close=False)
 
 # %%
 fig, (a1, a2, a3) = plotting.figure(1, 3, panel=(4.4, 3.8))
-curves = [(scan, "as calibrated", "o-"), (scan_ideal, "ideal current source", "^--"), (scan_rigid, "rigid bristles", "s:")]
+ideal_name = "ideal current source" + (", no eddy currents" if design.coil.eddy == "diffusion" else "")
+curves = [(scan, "as calibrated", "o-"), (scan_ideal, ideal_name, "^--"), (scan_rigid, "rigid bristles", "s:")]
 if "no eddy currents" in scans:
     curves.append((scans["no eddy currents"], "no eddy currents", "d-."))
 for sc, name, style in curves:

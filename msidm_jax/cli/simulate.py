@@ -40,7 +40,8 @@ def add_parser(sub):
     s.add_argument("--spring-arrangement", choices=OPT["mechanics.spring_arrangement"],
                    help="prestress spring with the rod (default parallel; series is eq. 10 as printed)")
     s.add_argument("--amplifier", choices=OPT["amplifier.mode"],
-                   help="coil driver: ideal current source, current- or voltage-controlled amplifier (sets amplifier.mode)")
+                   help="coil driver: ideal current source, current- or voltage-controlled amplifier (sets amplifier.mode; "
+                        "default: the preset's, zhao2018 current; the ideal source needs --eddy none or lumped)")
     s.add_argument("--winding", choices=OPT["winding.mode"],
                    help="coil turns, resistance and masses as given, or from the wire, window and mass budget "
                         "(sets winding.mode)")
@@ -52,10 +53,11 @@ def add_parser(sub):
                         "in the magnetization (Villari) and a modulus that follows the magnetization (Delta-E) "
                         "(sets material.coupling; docs/model.md)")
     s.add_argument("--eddy", choices=OPT["coil.eddy"],
-                   help="eddy currents in the rod and the body's tube wall: none (default), lumped (one shorted "
+                   help="eddy currents in the rod and the body's tube wall: none, lumped (one shorted "
                         "secondary of the coil) or diffusion (the rod's lumped, the wall's flux diffusing through "
                         "its shells; an amplifier, not the ideal source) (sets coil.eddy; material.conductivity, "
-                        "housing.conductivity; docs/model.md)")
+                        "housing.conductivity; docs/model.md) (default: the preset's; zhao2018 diffusion, "
+                        "zhao2018_lugre and paper none)")
     s.add_argument("--load", type=number, metavar="N",
                    help="axial load on the slider, N, positive against forward motion (sets load.force)")
     s.add_argument("--inclination", type=number, metavar="DEG",
