@@ -15,6 +15,7 @@ docs/sweeps.md ("The engine") has the measurements behind these choices.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, NamedTuple
 
 import equinox as eqx
@@ -462,6 +463,18 @@ def simulate_batch(design, n_cycles: int, *, lane_cycles=None, n_transient: int 
         raise ValueError(f"n_cycles = {n_cycles} must exceed n_transient = {n_transient}")
     if smooth is None:
         smooth = uses_smooth_velocity(design)
+    return _simulate_batch(design, lane_cycles, n_cycles=n_cycles, n_transient=n_transient, settings=settings,
+                           with_friction=with_friction, smooth=bool(smooth), mesh=mesh, lanes=lanes,
+                           refill_every=refill_every)
+
+
+# One compiled program per call signature (the options are static): outside jit, the queue's order,
+# the loop and the metrics run as one program, not as the loop and many small programs of single
+# operations (inside an outer jit, the same trace as before).
+@functools.partial(jax.jit, static_argnames=("n_cycles", "n_transient", "settings", "with_friction", "smooth", "mesh",
+                                             "lanes", "refill_every"))
+def _simulate_batch(design, lane_cycles, *, n_cycles, n_transient, settings, with_friction, smooth, mesh, lanes,
+                    refill_every) -> BatchResult:
     # numpy leaves (set_params keeps the arrays it is given) as JAX arrays: the loop indexes every
     # leaf by the traced lane numbers, which a numpy array refuses outside jit
     design = jax.tree.map(jnp.asarray, design)

@@ -8,6 +8,7 @@ successive rest phases (``_metrics``).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import diffrax
@@ -164,6 +165,22 @@ def simulate(
         raise ValueError(f"n_cycles = {n_cycles} must exceed n_transient = {n_transient}")
     if solver not in SOLVERS:
         raise ValueError(f"solver = {solver!r} is not one of {', '.join(SOLVERS)}")
+    options = dict(n_cycles=n_cycles, samples_per_cycle=samples_per_cycle, n_transient=n_transient, solver=solver,
+                   rtol=rtol, atol=atol, atol_velocity=atol_velocity, atol_field=atol_field, atol_flux=atol_flux,
+                   max_steps=max_steps, friction=friction, adjoint=adjoint, track_tension=track_tension)
+    try:
+        hash(tuple(options.values()))
+    except TypeError:  # an adjoint that holds a dict (BacksolveAdjoint's solver options): traced as it is
+        return _simulate_traced(design, position_at, **options)
+    return _simulate(design, position_at, **options)
+
+
+# One compiled program per call signature (the keyword options are static): called outside jit,
+# the solve and everything around it (metrics, electrics, status) run as one program instead of the
+# solve and a hundred small programs of single operations, one per array shape (inside an outer
+# jit, the same trace as before).
+def _simulate_traced(design, position_at, *, n_cycles, samples_per_cycle, n_transient, solver, rtol, atol, atol_velocity,
+              atol_field, atol_flux, max_steps, friction, adjoint, track_tension) -> Simulation:
     drive = design.drive
     p = coefficients(design, with_friction=friction)
     t0 = rest_phase(drive) / drive.frequency
@@ -230,6 +247,11 @@ def simulate(
         preload_needed=jnp.maximum(jnp.max(demand), 0.0), compression_peak=jnp.maximum(-jnp.min(demand_low), 0.0),
         position_at=sol.ys[2] if position_at is not None else None,
     )
+
+
+_simulate = functools.partial(jax.jit, static_argnames=(
+    "n_cycles", "samples_per_cycle", "n_transient", "solver", "rtol", "atol", "atol_velocity", "atol_field", "atol_flux",
+    "max_steps", "friction", "adjoint", "track_tension"))(_simulate_traced)
 
 
 def ode_system(design, n_cycles: int):

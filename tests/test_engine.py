@@ -197,3 +197,36 @@ def test_numpy_leaves_run_outside_jit():
     got, ref = (mj.simulate_batch(d, 3, n_transient=1) for d in (as_numpy, as_jax))
     np.testing.assert_array_equal(np.asarray(got.steady_step), np.asarray(ref.steady_step))
     assert np.all(np.asarray(got.status) == 0) and np.all(np.diff(np.asarray(got.steady_step)) > 0)
+
+
+def _compiles(fn):
+    """(fn(), the number of XLA compilations it started)."""
+    events = []
+
+    def listen(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            events.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        out = jax.block_until_ready(fn())
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    return out, len(events)
+
+
+def test_eager_calls_compile_one_program_and_repeated_calls_none():
+    """simulate and simulate_batch called outside jit run as one compiled program per call signature:
+    before, the engine's loop was compiled again on every call (3.3 s of a 3.3 s repeat) and the
+    code around either solve ran as ~170 programs of single operations, one per array shape."""
+    batch = mj.set_params(mj.broadcast_design(mj.preset(), 3), **{"drive.current_max": jnp.array([1.0, 2.0, 3.0])})
+    first, n_first = _compiles(lambda: mj.simulate_batch(batch, 3, n_transient=1))
+    again, n_again = _compiles(lambda: mj.simulate_batch(batch, 3, n_transient=1))
+    assert 1 <= n_first <= 3 and n_again == 0, (n_first, n_again)  # measured before: 171, then 2
+    np.testing.assert_array_equal(np.asarray(again.steady_step), np.asarray(first.steady_step))
+    one, n_one = _compiles(lambda: mj.simulate(mj.preset(), 3, samples_per_cycle=20))
+    assert 1 <= n_one <= 3, n_one  # before: 173
+    assert _compiles(lambda: mj.simulate(mj.preset(), 3, samples_per_cycle=20))[1] == 0
+    # inside jit, the same numbers as the eager call
+    jitted = jax.jit(lambda d: mj.simulate_batch(d, 3, n_transient=1, smooth=False))(batch)
+    np.testing.assert_array_equal(np.asarray(jitted.steady_step), np.asarray(first.steady_step))
