@@ -134,6 +134,34 @@ def test_robust_loss_gradient_matches_central_differences(fake):
         assert g[j] == pytest.approx(fd, rel=1e-6), j
 
 
+def forward_only_run(design, fidelity=None, *, track_tension=False):
+    """fake_run, differentiable in forward mode only when the fidelity asks for it, as diffrax's
+    ForwardMode is: the step passes through a while loop of one iteration, which reverse mode refuses."""
+    out = fake_run(design, fidelity, track_tension=track_tension)
+    if fidelity is not None and fidelity.mode == "forward":
+        step = jax.lax.while_loop(lambda c: c[0] < 1, lambda c: (c[0] + 1, c[1] * (1.0 + 0.0 * c[0])),
+                                  (0, out.steady_step))[1]
+        out = SimpleNamespace(**{**vars(out), "steady_step": step})
+    return out
+
+
+def test_forward_mode_fidelity_optimizes_as_reverse_mode(monkeypatch):
+    """[fidelity] mode = "forward" (docs/optimization.md): the optimizer differentiates its loss by
+    jacfwd, not reverse mode (which raised through diffrax's ForwardMode until this was fixed), and
+    takes the same Adam steps as the reverse-mode run (point and robust problems)."""
+    monkeypatch.setattr(ob, "run", forward_only_run)
+    monkeypatch.setattr(rn, "_VERIFY_CACHE", {})
+    for text in (POINT, ROBUST):
+        runs = {}
+        for mode in ("reverse", "forward"):
+            p = problem_of(text.replace("[fidelity]\n", f'[fidelity]\nmode = "{mode}"\n'))
+            assert p.fidelity.mode == mode
+            runs[mode] = rn.run_adam(p, log=lambda *a: None)
+        np.testing.assert_allclose(runs["forward"].history["loss"], runs["reverse"].history["loss"], rtol=1e-12)
+        np.testing.assert_allclose(runs["forward"].best_u, runs["reverse"].best_u, rtol=1e-12, atol=1e-15)
+        assert np.all(np.asarray(runs["forward"].history["grad_norm"]) > 0)
+
+
 def identical_posterior(design, n=4):
     """The zhao2018 posterior's names with every draw (and the optimum) at the design's own values."""
     post = preset_posterior("zhao2018")

@@ -84,7 +84,17 @@ def run_adam(problem: Problem, *, log=print) -> Result:
     u, weights = start_points(problem)
     opt = optax.adam(_schedule(problem))
     state = opt.init(u)
-    vg = jax.vmap(jax.value_and_grad(lambda uu, w: loss_terms(problem, uu, w), has_aux=True))
+    loss = lambda uu, w: loss_terms(problem, uu, w)  # noqa: E731
+    if problem.fidelity.mode == "forward":  # diffrax.ForwardMode: jacfwd, one tangent per variable
+        def value_and_grad(uu, w):
+            def with_value(x):
+                value, aux = loss(x, w)
+                return value, (value, aux)
+            g, out = jax.jacfwd(with_value, has_aux=True)(uu)
+            return out, g
+    else:
+        value_and_grad = jax.value_and_grad(loss, has_aux=True)
+    vg = jax.vmap(value_and_grad)
 
     @jax.jit
     def step(u, state, weights):
