@@ -170,17 +170,13 @@ def simulate(
                    max_steps=max_steps, friction=friction, adjoint=adjoint, track_tension=track_tension)
     try:
         hash(tuple(options.values()))
-    except TypeError:  # an adjoint that holds a dict (BacksolveAdjoint's solver options): traced as it is
+    except TypeError:  # an option jit cannot key on (an adjoint holding a dict): run as it is, not compiled whole
         return _simulate_traced(design, position_at, **options)
     return _simulate(design, position_at, **options)
 
 
-# One compiled program per call signature (the keyword options are static): called outside jit,
-# the solve and everything around it (metrics, electrics, status) run as one program instead of the
-# solve and a hundred small programs of single operations, one per array shape (inside an outer
-# jit, the same trace as before).
-def _simulate_traced(design, position_at, *, n_cycles, samples_per_cycle, n_transient, solver, rtol, atol, atol_velocity,
-              atol_field, atol_flux, max_steps, friction, adjoint, track_tension) -> Simulation:
+def _simulate_traced(design, position_at, *, n_cycles, samples_per_cycle, n_transient, solver, rtol, atol,
+                     atol_velocity, atol_field, atol_flux, max_steps, friction, adjoint, track_tension) -> Simulation:
     drive = design.drive
     p = coefficients(design, with_friction=friction)
     t0 = rest_phase(drive) / drive.frequency
@@ -249,6 +245,10 @@ def _simulate_traced(design, position_at, *, n_cycles, samples_per_cycle, n_tran
     )
 
 
+# One compiled program per call signature (the keyword options are static): called outside jit,
+# the solve and everything around it (metrics, electrics, status) run as one program instead of the
+# solve and ~170 programs of single operations, one per array shape (inside an outer jit, the same
+# trace as before).
 _simulate = functools.partial(jax.jit, static_argnames=(
     "n_cycles", "samples_per_cycle", "n_transient", "solver", "rtol", "atol", "atol_velocity", "atol_field", "atol_flux",
     "max_steps", "friction", "adjoint", "track_tension"))(_simulate_traced)
