@@ -326,6 +326,22 @@ def report(design: Design, frequency=None, *, currents=PAPER_CURRENTS, n_lineari
 
 # ------------------------------------------------------------------------------------ gradients
 
+def forward_value_and_grad(f: Callable, *, has_aux: bool = False):
+    """``jax.value_and_grad(f, has_aux=has_aux)`` with the gradient by forward mode (``jax.jacfwd``,
+    one tangent per input): for functions that are only forward-differentiable, such as a
+    simulation with ``diffrax.ForwardMode``. Returns ``(value, grad)`` or ``((value, aux), grad)``."""
+    def with_value(*args):
+        out = f(*args)
+        value = out[0] if has_aux else out
+        return value, out
+
+    def value_and_grad(*args):
+        grad, out = jax.jacfwd(with_value, has_aux=True)(*args)
+        return out, grad
+
+    return value_and_grad
+
+
 def value_and_grad(metric: Callable, design: Design, names: Sequence[str] = DESIGN_PARAMETERS, *,
                    mode: str | None = None, **metric_kwargs):
     """(metric(design), {name: d metric / d name}) for the named design variables.
@@ -345,13 +361,7 @@ def value_and_grad(metric: Callable, design: Design, names: Sequence[str] = DESI
     def f(v):
         return metric(set_params(design, **v), fidelity=fid, **metric_kwargs)
 
-    if fid.mode == "forward":
-        def aux(v):
-            y = f(v)
-            return y, y
-        grads, value = jax.jacfwd(aux, has_aux=True)(values)
-        return value, grads
-    return jax.value_and_grad(f)(values)
+    return (forward_value_and_grad(f) if fid.mode == "forward" else jax.value_and_grad(f))(values)
 
 
 def unstack_design(batch: Design, i: int) -> Design:
@@ -371,8 +381,8 @@ def safe_log(x, floor: float = 1e-30):
 
 __all__ = [
     "DESIGN_PARAMETERS", "FAST", "TIGHT", "Fidelity", "METRICS", "Metric", "ParameterError",
-    "at_drive", "batched_value_and_grad", "check_names", "current_for_step", "drive_current", "linear_fit",
-    "linearity", "mean_speed", "evaluate_metric", "report", "run", "safe_log", "stack_designs", "step_curve", "step_range",
+    "at_drive", "batched_value_and_grad", "forward_value_and_grad", "check_names", "current_for_step",
+    "drive_current", "linear_fit", "linearity", "mean_speed", "evaluate_metric", "report", "run", "safe_log", "stack_designs", "step_curve", "step_range",
     "step_resolution", "steady_step", "unstack_design", "value_and_grad",
     "step_under_load", "speed_under_load", "stall_load", "validity_ratios", "limit_ratios",
 ]

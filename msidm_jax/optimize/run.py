@@ -85,16 +85,9 @@ def run_adam(problem: Problem, *, log=print) -> Result:
     opt = optax.adam(_schedule(problem))
     state = opt.init(u)
     loss = lambda uu, w: loss_terms(problem, uu, w)  # noqa: E731
-    if problem.fidelity.mode == "forward":  # diffrax.ForwardMode: jacfwd, one tangent per variable
-        def value_and_grad(uu, w):
-            def with_value(x):
-                value, aux = loss(x, w)
-                return value, (value, aux)
-            g, out = jax.jacfwd(with_value, has_aux=True)(uu)
-            return out, g
-    else:
-        value_and_grad = jax.value_and_grad(loss, has_aux=True)
-    vg = jax.vmap(value_and_grad)
+    # diffrax.ForwardMode (fidelity mode "forward") is forward-differentiable only: jacfwd, one tangent per variable
+    value_and_grad = ob.forward_value_and_grad if problem.fidelity.mode == "forward" else jax.value_and_grad
+    vg = jax.vmap(value_and_grad(loss, has_aux=True))
 
     @jax.jit
     def step(u, state, weights):
