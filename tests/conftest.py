@@ -39,6 +39,9 @@ def _compilation_cache_dir(config):
 # Not used here: XLA's legacy CPU emitter (--xla_cpu_use_fusion_emitters=false, which the notebooks
 # test uses) compiles about twice as fast, but its batches round differently with the batch width, and
 # the sweep's chunk-independence tests (bit-identical results for any chunking) fail under it.
+# Nor XLA's --xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_COMPILE: measured 2026-12-24, it compiled the
+# simulator's programs no faster (simulate 3.8 s against 4.0 s, its gradient 13.1 s against 13.2 s, the
+# engine slower), ran them 13-58 % slower, and changed their results at the solver-tolerance level.
 
 
 def pytest_configure(config):
