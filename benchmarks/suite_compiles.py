@@ -14,7 +14,8 @@ and every constant's value blanked (the same program written by another test or 
 numbers baked in); and with the leading dimensions blanked too (the same program at another batch
 size). The summary gives, for each, the distinct programs and the seconds spent compiling a
 fingerprint seen before. Programs compiled in subprocesses (the command-line tests, the notebooks)
-are not seen. Counts and sums, no timing claims: the seconds are wall time under the suite's load.
+are not seen. Counts and sums, no timing claims: the seconds are jax.monitoring's XLA compile
+durations, wall time under the suite's load.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def pytest_configure(config):
     def listener(event, seconds, **kwargs):
         if not event.endswith("/backend_compile_duration"):
             return
-        files = sorted(dump.glob("*_compile.mlir"))
+        files = sorted(dump.glob("*_compile.mlir"), key=lambda f: int(re.match(r"jax_ir(\d+)", f.name)[1]))
         if files and seconds > MIN_SECONDS:
             text = files[-1].read_text()
             name = re.sub(r"^jax_ir\d+_|_compile\.mlir$", "", files[-1].name)
