@@ -250,8 +250,8 @@ def _simulate_traced(design, position_at, *, n_cycles, samples_per_cycle, n_tran
 # solve and ~170 programs of single operations, one per array shape (inside an outer jit, the same
 # trace as before).
 _simulate = functools.partial(jax.jit, static_argnames=(
-    "n_cycles", "samples_per_cycle", "n_transient", "solver", "rtol", "atol", "atol_velocity", "atol_field", "atol_flux",
-    "max_steps", "friction", "adjoint", "track_tension"))(_simulate_traced)
+    "n_cycles", "samples_per_cycle", "n_transient", "solver", "rtol", "atol", "atol_velocity", "atol_field",
+    "atol_flux", "max_steps", "friction", "adjoint", "track_tension"))(_simulate_traced)
 
 
 def ode_system(design, n_cycles: int):

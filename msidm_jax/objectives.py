@@ -382,7 +382,8 @@ def safe_log(x, floor: float = 1e-30):
 __all__ = [
     "DESIGN_PARAMETERS", "FAST", "TIGHT", "Fidelity", "METRICS", "Metric", "ParameterError",
     "at_drive", "batched_value_and_grad", "forward_value_and_grad", "check_names", "current_for_step",
-    "drive_current", "linear_fit", "linearity", "mean_speed", "evaluate_metric", "report", "run", "safe_log", "stack_designs", "step_curve", "step_range",
+    "drive_current", "linear_fit", "linearity", "mean_speed", "evaluate_metric", "report", "run", "safe_log",
+    "stack_designs", "step_curve", "step_range",
     "step_resolution", "steady_step", "unstack_design", "value_and_grad",
     "step_under_load", "speed_under_load", "stall_load", "validity_ratios", "limit_ratios",
 ]
