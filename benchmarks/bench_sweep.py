@@ -7,14 +7,16 @@ The variants (per regime): the paper's design at 10 Hz, prestress 1.885e6 N/m, a
 sample of peak current 2-4 A x slider mass 1-2 kg, return-path permeability 1 (steps ~100 nm)
 or 33.26 (steps ~10 um). Printed per regime: the engine's time after compilation (median of
 repeats, all CPU devices), its compile time, accepted + rejected steps per cycle, ns per step
-(wall, all devices), the lanes' busy fraction, peak memory; the numba peer of
+(wall, all devices), the lanes' busy fraction, peak memory; the two numba peers of
 benchmarks/peer_numba.py (the same equations, coefficients, tolerances and step control as
-scalar compiled loops, 64 lanes in flight per thread, all cores; ``pip install .[bench]``):
-its time after its JIT warm-up (median of the same repeats), steps per cycle and ns per step, and
-the engine's time over the peer's; a loop of scipy ``solve_ivp`` LSODA
+scalar compiled loops, 64 lanes in flight per thread, all cores; ``pip install .[bench]``): the
+"peer" integrates the rod field as the engine does, the "table peer" (the issue's expert peer)
+reads the drive force from a per-variant table of the current (``TABLE_NODES`` nodes, cubic
+Hermite): each one's time after its JIT warm-up (median of the same repeats), steps per cycle and
+ns per step, and the engine's time over each; a loop of scipy ``solve_ivp`` LSODA
 solves (rtol 1e-8, atol 1e-12, between the wave's kinks, the JAX vector field jitted) on the
 first variants, extrapolated to all; and the accuracy bar (steady step within max(1 %, 10 nm) of
-rtol 1e-10 adaptive solves, the peer's too). The machine may be shared: compare the ratios, from
+rtol 1e-10 adaptive solves, the peers' too). The machine may be shared: compare the ratios, from
 one process.
 """
 
@@ -27,7 +29,8 @@ import statistics
 import sys
 import time
 
-PEER_LANES = 64  # the numba peer's lanes in flight per thread
+PEER_LANES = 64  # the numba peers' lanes in flight per thread
+TABLE_NODES = 256  # the expert peer's force table: nodes over [I_min, I_max] (peer_numba.prepare(table=...))
 
 
 def at_least_one(text):
@@ -114,10 +117,10 @@ def main():
               f"compile {t_compile:.1f} s, {steps.mean() / n_cyc:.0f} steps/cycle, status counts {status.tolist()}",
               flush=True)
 
-        peer = None
-        if peer_numba is not None:
-            inputs = peer_numba.prepare(designs, n_cyc)
-            head = tuple(a[:4] for a in inputs[:4]) + inputs[4:]
+        peers = {}  # the field-state peer and the expert's (the force table), both after their JIT
+        for name, nodes in (("peer", 0), ("table peer", TABLE_NODES)) if peer_numba is not None else ():
+            inputs = peer_numba.prepare(designs, n_cyc, table=nodes)
+            head = tuple(a[:4] for a in inputs[:4]) + inputs[4:6] + tuple(a[:4] for a in inputs[6:])
             t0 = time.perf_counter()
             peer_numba.run_kernel(*head, n_cyc, PEER_LANES, peer_numba.default_queues())  # JIT compilation
             peer_compile = time.perf_counter() - t0
@@ -128,12 +131,13 @@ def main():
                 peer_times.append(time.perf_counter() - t0)
             assert len(peer_numba.run_kernel.signatures) == 1, "the peer was compiled again inside the timing"
             x_rest, peer_steps, peer_ok = out
-            peer = dict(t=statistics.median(peer_times), compile=peer_compile, steps=peer_steps.mean() / n_cyc,
-                        ns=statistics.median(peer_times) / peer_steps.sum() * 1e9, failed=int(np.sum(~peer_ok)),
-                        steady=np.diff(x_rest, axis=1)[:, 1:].mean(axis=1))
-            print(f"  mu_m = {mu:g}: peer {peer['t']:.2f} s (median of {args.repeats}: "
+            q = dict(t=statistics.median(peer_times), compile=peer_compile, steps=peer_steps.mean() / n_cyc,
+                     ns=statistics.median(peer_times) / peer_steps.sum() * 1e9, failed=int(np.sum(~peer_ok)),
+                     steady=np.diff(x_rest, axis=1)[:, 1:].mean(axis=1))
+            peers[name] = q
+            print(f"  mu_m = {mu:g}: {name} {q['t']:.2f} s (median of {args.repeats}: "
                   f"{', '.join(f'{x:.2f}' for x in peer_times)}), JIT {peer_compile:.1f} s, "
-                  f"{peer['steps']:.0f} steps/cycle, {peer['failed']} failed; engine / peer {t / peer['t']:.2f}",
+                  f"{q['steps']:.0f} steps/cycle, {q['failed']} failed; engine / {name} {t / q['t']:.2f}",
                   flush=True)
 
         # scipy loop: LSODA between the kinks, variant after variant
@@ -166,30 +170,32 @@ def main():
         got = np.asarray(res.steady_step)[:na]
         ratio = np.abs(got - ref) / np.maximum(0.01 * np.abs(ref), 10e-9)
         s_ratio = np.abs(np.array(scipy_steps) - ref[:ns_]) / np.maximum(0.01 * np.abs(ref[:ns_]), 10e-9)
-        if peer is not None:
-            peer["err"] = (np.abs(peer["steady"][:na] - ref) / np.maximum(0.01 * np.abs(ref), 10e-9)).max()
-        rows.append(dict(mu=mu, peer=peer, t=t, compile=t_compile, steps=steps.mean() / n_cyc, ns=t / steps.sum() * 1e9,
+        for q in peers.values():
+            q["err"] = (np.abs(q["steady"][:na] - ref) / np.maximum(0.01 * np.abs(ref), 10e-9)).max()
+        rows.append(dict(mu=mu, peers=peers, t=t, compile=t_compile, steps=steps.mean() / n_cyc,
+                         ns=t / steps.sum() * 1e9,
                          busy=busy, loop=t_loop, err=ratio.max(), scipy_err=s_ratio.max(), rss=peak_rss_bytes(),
                          failed=int(status[1] + status[2]), step=float(np.median(np.asarray(res.steady_step)))))
 
     print()
-    print("| return permeability | median step | engine time (s) | numba peer (s) | engine / peer | compile (s) | "
-          "steps/cycle (engine, peer) | ns per lane-step (engine, peer) | lanes busy | failed lanes | "
-          "scipy LSODA loop (s, extrapolated) | speed-up vs scipy | worst error / bar (engine, peer, scipy) | "
-          "peak RSS (MiB) |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| return permeability | median step | engine (s) | peer (s) | table peer (s) | engine / peer | "
+          "engine / table peer | compile (s) | steps/cycle (engine, peer, table peer) | "
+          "ns per lane-step (engine, peer, table peer) | lanes busy | failed lanes | "
+          "scipy LSODA loop (s, extrapolated) | speed-up vs scipy | "
+          "worst error / bar (engine, peer, table peer, scipy) | peak RSS (MiB) |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     nan = dict(t=float("nan"), steps=float("nan"), ns=float("nan"), err=float("nan"))
     for r in rows:
-        q = r["peer"] or nan
-        print(f"| {r['mu']:g} | {r['step'] * 1e6:.3g} µm | {r['t']:.2f} | {q['t']:.2f} | {r['t'] / q['t']:.2f} | "
-              f"{r['compile']:.1f} | {r['steps']:.0f}, {q['steps']:.0f} | {r['ns']:.0f}, {q['ns']:.0f} | "
+        q, qt = r["peers"].get("peer", nan), r["peers"].get("table peer", nan)
+        print(f"| {r['mu']:g} | {r['step'] * 1e6:.3g} µm | {r['t']:.2f} | {q['t']:.2f} | {qt['t']:.2f} | "
+              f"{r['t'] / q['t']:.2f} | {r['t'] / qt['t']:.2f} | {r['compile']:.1f} | "
+              f"{r['steps']:.0f}, {q['steps']:.0f}, {qt['steps']:.0f} | {r['ns']:.0f}, {q['ns']:.0f}, {qt['ns']:.0f} | "
               f"{r['busy']:.1%} | {r['failed']} | {r['loop']:.0f} | {r['loop'] / r['t']:.0f}x | "
-              f"{r['err']:.3f}, {q['err']:.3f}, {r['scipy_err']:.3f} | {r['rss'] / 2**20:.0f} |")
+              f"{r['err']:.3f}, {q['err']:.3f}, {qt['err']:.3f}, {r['scipy_err']:.3f} | {r['rss'] / 2**20:.0f} |")
     print()
     for r in rows:
-        q = r["peer"]
-        verdict = "" if q is None else (f"; {r['t'] / q['t']:.2f}x the numba peer's time "
-                                        f"({'met' if r['t'] < q['t'] else 'NOT met'} < 1x)")
+        verdict = "".join(f"; {r['t'] / q['t']:.2f}x the {name}'s time ({'met' if r['t'] < q['t'] else 'NOT met'} < 1x)"
+                          for name, q in r["peers"].items())
         print(f"mu_m = {r['mu']:g}: {n} x {n_cyc} cycles in {r['t']:.2f} s after a {r['compile']:.1f} s compile "
               f"({'met' if r['compile'] <= 10 else 'NOT met'} <= 10 s); {r['loop'] / r['t']:.0f}x the scipy loop "
               f"({'met' if r['loop'] / r['t'] >= 1000 else 'NOT met'} >= 1000x){verdict}")

@@ -24,6 +24,14 @@ model's. The kernel then does what ``_engine._step`` does, lane by lane:
 It leaves out what does not change the trajectory or the step count: the rod's tension demand,
 the staircase's line departure and the closing-window records.
 
+``table=n`` (the issue's expert peer): the ideal source makes the rod field an algebraic function
+of the current (eq. 1-4 corrected: g(H) = N I / l_r), so the drive force K_a lambda(I) l_r =
+F_sat L(k H(I))^2 is tabulated per variant at n currents over [I_min, I_max] (the exact field
+solve, ``msidm_jax.rod_field``, and its derivative) and read by cubic Hermite interpolation at
+each stage's current; the field is no state (six rows, the error norm over those six) and no
+Langevin function runs in the loop. First-same-as-last holds across kinks then (no rate depends
+on dI/dt).
+
 Lanes: the variants are dealt round-robin to ``threads`` queues (one per prange iteration, run on
 numba's threads); each queue keeps ``lanes`` variants in flight and gives a finished lane the
 next variant of its queue. float64, no fastmath.
@@ -48,11 +56,12 @@ COLUMNS = ("k", "c", "inv_m_slider", "inv_m_counter", "accel_slider", "accel_cou
  IMIN, IMAX, FREQ, RISE, PERIOD, T0, TOTAL, MAXSTEPS) = range(len(COLUMNS))
 
 
-def prepare(design, n_cycles, settings=None):
+def prepare(design, n_cycles, settings=None, table=0):
     """The kernel's inputs for a batch design (every leaf (N,)), from ``msidm_jax.engine_inputs``:
     the coefficient table (N, len(COLUMNS)), the stop phases (N, J), the rest state and its
-    derivative (N, 7), atol (7,) and the controller's constants (rtol, safety, alpha, beta).
-    Refuses a design outside the case the peer implements."""
+    derivative (N, 7), atol (7,), the controller's constants (rtol, safety, alpha, beta) and the
+    force table (N, table) of F and (N, table) of dF/dI times the node spacing ((0, 2) arrays for
+    table=0: the exact field state). Refuses a design outside the case the peer implements."""
     import msidm_jax as mj
 
     settings = mj.EngineSettings() if settings is None else settings
@@ -63,9 +72,32 @@ def prepare(design, n_cycles, settings=None):
     if np.any(np.asarray(design.friction.smooth_velocity) != 0):
         raise ValueError("the peer implements the exact |v| only (friction.smooth_velocity = 0)")
     inp = mj.engine_inputs(design, n_cycles, settings=settings)
-    table = np.ascontiguousarray(np.stack([inp[c] for c in COLUMNS], axis=1))
+    coef = np.ascontiguousarray(np.stack([inp[c] for c in COLUMNS], axis=1))
     ctrl = np.array([settings.rtol, settings.safety, settings.alpha, settings.beta])
-    return table, inp["stop_phases"], inp["y0"], inp["k0"], inp["atol"], ctrl
+    tf, td = force_table(design, inp, table) if table else (np.zeros((0, 2)), np.zeros((0, 2)))
+    return coef, inp["stop_phases"], inp["y0"], inp["k0"], inp["atol"], ctrl, tf, td
+
+
+def force_table(design, inp, n):
+    """(F, dF/dI * dI) at n currents evenly over [I_min, I_max] of every variant (N, n): the drive
+    force F_sat L(k H(I))^2 with the exact field solve, the force that the field state reproduces."""
+    if n < 2:
+        raise ValueError(f"table = {n}: the force table needs at least 2 nodes")
+    import jax
+    import jax.numpy as jnp
+
+    import msidm_jax as mj
+
+    i_min, i_max = np.asarray(inp["drive.current_min"]), np.asarray(inp["drive.current_max"])
+    step = (i_max - i_min) / (n - 1)
+    nodes = jnp.asarray(i_min[None, :] + np.arange(n)[:, None] * step[None, :])  # (n, N)
+    f_sat, k = jnp.asarray(inp["magnetic.force_saturated"]), jnp.asarray(inp["magnetic.k"])
+
+    def force(current):
+        return f_sat * mj.langevin(k * mj.rod_field(current, design)) ** 2
+
+    f, df = jax.jvp(force, (nodes,), (jnp.ones_like(nodes),))
+    return np.ascontiguousarray(np.asarray(f).T), np.ascontiguousarray((np.asarray(df) * step[None, :]).T)
 
 
 @njit(inline="always", error_model="numpy")
@@ -96,6 +128,28 @@ def _current_rate(t_ref, P, i):
 
 
 @njit(inline="always", error_model="numpy")
+def _current(t, t_ref, P, i):
+    """I(t) of the saw-tooth on the piece that holds t_ref (_drive.command)."""
+    f, r = P[i, FREQ], P[i, RISE]
+    cycle = math.floor(t_ref * f)
+    phi, phi_ref = t * f - cycle, t_ref * f - cycle
+    shape = phi / r if phi_ref < r else (1.0 - phi) / (1.0 - r)
+    return P[i, IMIN] + (P[i, IMAX] - P[i, IMIN]) * shape
+
+
+@njit(inline="always", error_model="numpy")
+def _table_force(current, TF, TD, P, i):
+    """The drive force at a current, by cubic Hermite interpolation of the variant's table."""
+    n = TF.shape[1]
+    u = (current - P[i, IMIN]) / (P[i, IMAX] - P[i, IMIN]) * (n - 1)
+    j = min(max(int(math.floor(u)), 0), n - 2)
+    s = u - j
+    s1 = 1.0 - s
+    return (s1 * s1 * ((1.0 + 2.0 * s) * TF[i, j] + s * TD[i, j])
+            + s * s * ((3.0 - 2.0 * s) * TF[i, j + 1] - s1 * TD[i, j + 1]))
+
+
+@njit(inline="always", error_model="numpy")
 def _field_rate(field, di, P, i):
     """dH/dt of the ideal source (_electrics.field_rate) and the drive force, from one Langevin pair."""
     lv, dlv = _langevin_pair(P[i, MK] * field)
@@ -103,10 +157,14 @@ def _field_rate(field, di, P, i):
 
 
 @njit(inline="always", error_model="numpy")
-def _rhs(s, row, di, P, i, out):
-    """_dynamics.rhs for the state s[row] (7,) at current rate di, into out[row]."""
+def _rhs(s, row, di, current, TF, TD, nr, P, i, out):
+    """_dynamics.rhs for the state s[row] (7,) at current rate di, into out[row]; with the force
+    table (nr = 6 rows: ``prepare(table=n)``) the force at ``current`` and no field rate."""
     x, v, y, w, z, field = s[row, 0], s[row, 1], s[row, 2], s[row, 3], s[row, 4], s[row, 6]
-    f_drive, dfield = _field_rate(field, di, P, i)
+    if nr == 6:
+        f_drive, dfield = _table_force(current, TF, TD, P, i), 0.0
+    else:
+        f_drive, dfield = _field_rate(field, di, P, i)
     f_int = f_drive - P[i, K] * (y - x) - P[i, C] * (w - v)
     # LuGre with Stribeck, exact |v| (_friction.law)
     av = abs(v)
@@ -136,8 +194,9 @@ E1, E3, E4, E5, E6, E7 = 71 / 57600, -71 / 16695, 71 / 1920, -17253 / 339200, 22
 
 
 @njit(inline="always", error_model="numpy")
-def _step(l, i, T, H, Y, KF, LE, Q, NS, OK, P, PSI, XR, atol, ctrl, k, yi):
-    """One step of lane l (variant i), _engine._step without the tension and staircase records."""
+def _step(l, i, T, H, Y, KF, LE, Q, NS, OK, P, PSI, XR, atol, ctrl, k, yi, TF, TD, nr):
+    """One step of lane l (variant i), _engine._step without the tension and staircase records
+    (nr = 6: the force table, the field row unused)."""
     rtol, safety, alpha, beta = ctrl[0], ctrl[1], ctrl[2], ctrl[3]
     period = P[i, PERIOD]
     n_stop = PSI.shape[1]
@@ -151,34 +210,35 @@ def _step(l, i, T, H, Y, KF, LE, Q, NS, OK, P, PSI, XR, atol, ctrl, k, yi):
     h = left if land else h_prop
     # every stage sees the wave's piece of the step's midpoint, on which dI/dt is constant
     di = _current_rate(t + 0.5 * h, P, i)
+    i0 = _current(t, t + 0.5 * h, P, i)  # the stage currents are i0 + di c h on this piece
     for r in range(7):
         k[0, r] = KF[l, r]
         yi[0, r] = Y[l, r]
-    for r in range(7):
+    for r in range(nr):
         yi[1, r] = yi[0, r] + h * (A21 * k[0, r])
-    _rhs(yi, 1, di, P, i, k)
-    for r in range(7):
+    _rhs(yi, 1, di, i0 + di * 0.2 * h, TF, TD, nr, P, i, k)
+    for r in range(nr):
         yi[2, r] = yi[0, r] + h * (A31 * k[0, r] + A32 * k[1, r])
-    _rhs(yi, 2, di, P, i, k)
-    for r in range(7):
+    _rhs(yi, 2, di, i0 + di * 0.3 * h, TF, TD, nr, P, i, k)
+    for r in range(nr):
         yi[3, r] = yi[0, r] + h * (A41 * k[0, r] + A42 * k[1, r] + A43 * k[2, r])
-    _rhs(yi, 3, di, P, i, k)
-    for r in range(7):
+    _rhs(yi, 3, di, i0 + di * 0.8 * h, TF, TD, nr, P, i, k)
+    for r in range(nr):
         yi[4, r] = yi[0, r] + h * (A51 * k[0, r] + A52 * k[1, r] + A53 * k[2, r] + A54 * k[3, r])
-    _rhs(yi, 4, di, P, i, k)
-    for r in range(7):
+    _rhs(yi, 4, di, i0 + di * (8.0 / 9.0) * h, TF, TD, nr, P, i, k)
+    for r in range(nr):
         yi[5, r] = yi[0, r] + h * (A61 * k[0, r] + A62 * k[1, r] + A63 * k[2, r] + A64 * k[3, r] + A65 * k[4, r])
-    _rhs(yi, 5, di, P, i, k)
-    for r in range(7):  # y5 (5th order; FSAL: its rate is the next step's first stage)
+    _rhs(yi, 5, di, i0 + di * 1.0 * h, TF, TD, nr, P, i, k)
+    for r in range(nr):  # y5 (5th order; FSAL: its rate is the next step's first stage)
         yi[6, r] = yi[0, r] + h * (B1 * k[0, r] + B3 * k[2, r] + B4 * k[3, r] + B5 * k[4, r] + B6 * k[5, r])
-    _rhs(yi, 6, di, P, i, k)
+    _rhs(yi, 6, di, i0 + di * 1.0 * h, TF, TD, nr, P, i, k)
     total = 0.0  # the error norm
-    for r in range(7):
+    for r in range(nr):
         err = h * (E1 * k[0, r] + E3 * k[2, r] + E4 * k[3, r] + E5 * k[4, r] + E6 * k[5, r] + E7 * k[6, r])
         sc = atol[r] + rtol * max(abs(yi[0, r]), abs(yi[6, r]))
         u = err / sc
         total += u * u
-    en = math.sqrt(total / 7.0)
+    en = math.sqrt(total / nr)
     if not math.isfinite(en):
         en = math.inf
     accept = en <= 1.0
@@ -193,12 +253,12 @@ def _step(l, i, T, H, Y, KF, LE, Q, NS, OK, P, PSI, XR, atol, ctrl, k, yi):
         OK[l] = False
     H[l] = h_next
     if accept:
-        for r in range(7):
+        for r in range(nr):
             Y[l, r] = yi[6, r]
             KF[l, r] = k[6, r]
         if land:
-            # FSAL across a kink: dH/dt on the new piece
-            KF[l, 6] = _field_rate(yi[6, 6], _current_rate(t + h + 1e-9 * period, P, i), P, i)[1]
+            if nr == 7:  # FSAL across a kink: dH/dt on the new piece (no other rate depends on dI/dt)
+                KF[l, 6] = _field_rate(yi[6, 6], _current_rate(t + h + 1e-9 * period, P, i), P, i)[1]
             T[l] = t_stop
             if j_ == 0:
                 XR[i, c_] = yi[6, 0]
@@ -223,8 +283,10 @@ def _start(l, i, T, H, Y, KF, LE, Q, NS, OK, P, Y0, K0, XR):
 
 
 @njit(parallel=True)
-def run_kernel(P, PSI, Y0, K0, atol, ctrl, n_cycles, lanes, queues):
-    """Every variant to its last rest instant: (x at the rest instants (N, n + 1), steps (N,), ok (N,))."""
+def run_kernel(P, PSI, Y0, K0, atol, ctrl, TF, TD, n_cycles, lanes, queues):
+    """Every variant to its last rest instant: (x at the rest instants (N, n + 1), steps (N,), ok (N,)).
+    TF, TD: ``force_table``'s (N, n) arrays, or (0, 2) arrays for the field state."""
+    nr = 6 if TF.shape[0] > 0 else 7
     n = P.shape[0]
     XR = np.full((n, n_cycles + 1), np.nan)
     steps_out = np.zeros(n, np.int64)
@@ -250,7 +312,7 @@ def run_kernel(P, PSI, Y0, K0, atol, ctrl, n_cycles, lanes, queues):
                 i = var[l]
                 if i < 0:
                     continue
-                _step(l, i, T, H, Y, KF, LE, Q, NS, OK, P, PSI, XR, atol, ctrl, k, yi)
+                _step(l, i, T, H, Y, KF, LE, Q, NS, OK, P, PSI, XR, atol, ctrl, k, yi, TF, TD, nr)
                 if Q[l] > P[i, TOTAL] or not OK[l]:
                     steps_out[i] = NS[l]
                     ok_out[i] = OK[l] and np.all(np.isfinite(Y[l]))
@@ -270,10 +332,11 @@ def default_queues():
     return numba.get_num_threads()
 
 
-def simulate(design, n_cycles, *, n_transient=1, settings=None, lanes=64, queues=None, inputs=None):
+def simulate(design, n_cycles, *, n_transient=1, settings=None, lanes=64, queues=None, inputs=None, table=0):
     """The peer on a batch design: dict of x_rest (N, n + 1), steps (N, n), steady_step (N,),
-    num_steps (N,), ok (N,). ``inputs``: ``prepare``'s result, if already computed."""
-    inputs = prepare(design, n_cycles, settings) if inputs is None else inputs
+    num_steps (N,), ok (N,). ``inputs``: ``prepare``'s result, if already computed; ``table``: see
+    ``prepare``."""
+    inputs = prepare(design, n_cycles, settings, table) if inputs is None else inputs
     xr, num_steps, ok = run_kernel(*inputs, n_cycles, lanes, default_queues() if queues is None else queues)
     steps = np.diff(xr, axis=1)
     return dict(x_rest=xr, steps=steps, steady_step=steps[:, n_transient:].mean(axis=1), num_steps=num_steps, ok=ok)
@@ -300,6 +363,7 @@ def main():
     ap.add_argument("--variants", type=int, default=64)
     ap.add_argument("--cycles", type=int, default=10)
     ap.add_argument("--mu", type=float, nargs="+", default=[1.0, 33.26])
+    ap.add_argument("--table", type=int, default=0, help="force-table nodes (0: the field state)")
     args = ap.parse_args()
     import jax
 
@@ -308,7 +372,7 @@ def main():
 
     for mu in args.mu:
         d = benchmark_designs(args.variants, mu)
-        peer = simulate(d, args.cycles)
+        peer = simulate(d, args.cycles, table=args.table)
         res = mj.simulate_batch(d, args.cycles, smooth=False)
         eng = np.asarray(res.steady_step)
         bar = np.maximum(0.01 * np.abs(eng), 10e-9)
