@@ -210,7 +210,7 @@ def _step(l, i, T, H, Y, KF, LE, Q, NS, OK, P, PSI, XR, atol, ctrl, k, yi, TF, T
     h = left if land else h_prop
     # every stage sees the wave's piece of the step's midpoint, on which dI/dt is constant
     di = _current_rate(t + 0.5 * h, P, i)
-    i0 = _current(t, t + 0.5 * h, P, i)  # the stage currents are i0 + di c h on this piece
+    i0 = _current(t, t + 0.5 * h, P, i) if nr == 6 else 0.0  # the stage currents: i0 + di c h on this piece
     for r in range(7):
         k[0, r] = KF[l, r]
         yi[0, r] = Y[l, r]
