@@ -157,9 +157,10 @@ def main():
             for lo, hi in BANDS:
                 m = (phase >= lo) & (phase < hi)
                 bands.append(f"{lo:g}-{hi:g}: {m.sum()} (h {np.median(h[m]) if m.any() else 0:.2g} s)")
-            print(f"  {method:5s}: {sel.sum()} accepted steps in the last cycle ({rejected / args.cycles:.0f} "
-                  f"rejected per cycle); steady step {step:.5e} m, rtol 1e-10 reference {ref:.5e} m, error / bar "
-                  f"{abs(step - ref) / bar:.3f}", flush=True)
+            rej = (f"{rejected / args.cycles:.0f} rejected per cycle" if method == "ETD3"
+                   else "SciPy's rejections not counted")
+            print(f"  {method:5s}: {sel.sum()} accepted steps in the last cycle ({rej}); steady step {step:.5e} m, "
+                  f"rtol 1e-10 reference {ref:.5e} m, error / bar {abs(step - ref) / bar:.3f}", flush=True)
             print("         by phase band: " + "; ".join(bands), flush=True)
             if method == "RK45":
                 quiet = (phase >= 0.05) & (phase < 0.999)

@@ -69,8 +69,9 @@ def test_the_table_peer_matches_the_engine():
 def test_the_force_table_is_the_field_solve():
     """``force_table`` holds F_sat L(k H(I))^2 of the exact field solve at its nodes, and its cubic
     Hermite interpolation converges to the solve at fourth order between them: with 256 nodes
-    within 3e-9 of the largest force (return permeability 33.26, where the force is steepest),
-    256 / 64 times more accurate than with 64 (a wrong slope column would leave second order, 16x)."""
+    within 3e-9 of the largest force (return permeability 33.26, where the force is steepest) and
+    about (256 / 64)^4 = 256 times more accurate than with 64 (asserted > 100; a wrong slope column
+    would leave second order, 16 times)."""
     peer_numba = load_peer()
     design = peer_numba.benchmark_designs(3, 33.26, seed=3)
     coef = peer_numba.prepare(design, 2)[0]
