@@ -10,7 +10,7 @@ repeats, all CPU devices), its compile time, accepted + rejected steps per cycle
 (wall, all devices), the lanes' busy fraction, peak memory; the two numba peers of
 benchmarks/peer_numba.py (the same equations, coefficients, tolerances and step control as
 scalar compiled loops, 64 lanes in flight per thread, all cores; ``pip install .[bench]``): the
-"peer" integrates the rod field as the engine does, the "table peer" (the issue's expert peer)
+"peer" integrates the rod field as the engine does, the "table peer" (the issue's expert peer as described)
 reads the drive force from a per-variant table of the current (``TABLE_NODES`` nodes, cubic
 Hermite): each one's time after its JIT warm-up (median of the same repeats), steps per cycle and
 ns per step, and the engine's time over each; a loop of scipy ``solve_ivp`` LSODA

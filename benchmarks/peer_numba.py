@@ -24,7 +24,7 @@ model's. The kernel then does what ``_engine._step`` does, lane by lane:
 It leaves out what does not change the trajectory or the step count: the rod's tension demand,
 the staircase's line departure and the closing-window records.
 
-``table=n`` (the issue's expert peer): the ideal source makes the rod field an algebraic function
+``table=n`` (the expert peer as issue 18 describes it): the ideal source makes the rod field an algebraic function
 of the current (eq. 1-4 corrected: g(H) = N I / l_r), so the drive force K_a lambda(I) l_r =
 F_sat L(k H(I))^2 is tabulated per variant at n currents over [I_min, I_max] (the exact field
 solve, ``msidm_jax.rod_field``, and its derivative) and read by cubic Hermite interpolation at
