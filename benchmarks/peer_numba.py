@@ -184,6 +184,7 @@ def _rhs(s, row, di, current, TF, TD, nr, P, i, out):
 
 
 # the tableau's nonzero entries as literals, summed in the engine's order (_engine._dopri)
+C2, C3, C4, C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9  # the stages' nodes (the last two are at 1)
 A21 = 1 / 5
 A31, A32 = 3 / 40, 9 / 40
 A41, A42, A43 = 44 / 45, -56 / 15, 32 / 9
@@ -216,22 +217,22 @@ def _step(l, i, T, H, Y, KF, LE, Q, NS, OK, P, PSI, XR, atol, ctrl, k, yi, TF, T
         yi[0, r] = Y[l, r]
     for r in range(nr):
         yi[1, r] = yi[0, r] + h * (A21 * k[0, r])
-    _rhs(yi, 1, di, i0 + di * 0.2 * h, TF, TD, nr, P, i, k)
+    _rhs(yi, 1, di, i0 + di * C2 * h, TF, TD, nr, P, i, k)
     for r in range(nr):
         yi[2, r] = yi[0, r] + h * (A31 * k[0, r] + A32 * k[1, r])
-    _rhs(yi, 2, di, i0 + di * 0.3 * h, TF, TD, nr, P, i, k)
+    _rhs(yi, 2, di, i0 + di * C3 * h, TF, TD, nr, P, i, k)
     for r in range(nr):
         yi[3, r] = yi[0, r] + h * (A41 * k[0, r] + A42 * k[1, r] + A43 * k[2, r])
-    _rhs(yi, 3, di, i0 + di * 0.8 * h, TF, TD, nr, P, i, k)
+    _rhs(yi, 3, di, i0 + di * C4 * h, TF, TD, nr, P, i, k)
     for r in range(nr):
         yi[4, r] = yi[0, r] + h * (A51 * k[0, r] + A52 * k[1, r] + A53 * k[2, r] + A54 * k[3, r])
-    _rhs(yi, 4, di, i0 + di * (8.0 / 9.0) * h, TF, TD, nr, P, i, k)
+    _rhs(yi, 4, di, i0 + di * C5 * h, TF, TD, nr, P, i, k)
     for r in range(nr):
         yi[5, r] = yi[0, r] + h * (A61 * k[0, r] + A62 * k[1, r] + A63 * k[2, r] + A64 * k[3, r] + A65 * k[4, r])
-    _rhs(yi, 5, di, i0 + di * 1.0 * h, TF, TD, nr, P, i, k)
+    _rhs(yi, 5, di, i0 + di * h, TF, TD, nr, P, i, k)
     for r in range(nr):  # y5 (5th order; FSAL: its rate is the next step's first stage)
         yi[6, r] = yi[0, r] + h * (B1 * k[0, r] + B3 * k[2, r] + B4 * k[3, r] + B5 * k[4, r] + B6 * k[5, r])
-    _rhs(yi, 6, di, i0 + di * 1.0 * h, TF, TD, nr, P, i, k)
+    _rhs(yi, 6, di, i0 + di * h, TF, TD, nr, P, i, k)
     total = 0.0  # the error norm
     for r in range(nr):
         err = h * (E1 * k[0, r] + E3 * k[2, r] + E4 * k[3, r] + E5 * k[4, r] + E6 * k[5, r] + E7 * k[6, r])
